@@ -1,0 +1,32 @@
+# The smallest shapes that still exercise every code path: used by the tests.
+env:
+  num_envs: 2
+model:
+  size: tiny
+  latent_dim: 16
+  enc_dim: 16
+  num_enc_layers: 1
+  mlp_dim: 16
+  num_q: 2
+  num_bins: 11
+  simnorm_dim: 4
+planner:
+  horizon: 2
+  num_samples: 16
+  iterations: 2
+  extra_iterations_large_action: 0
+  num_elites: 4
+  num_pi_trajs: 2
+gating:
+  n_bc: 4
+  n_reg: 4
+replay:
+  capacity: 1000
+  batch_size: 8
+train:
+  steps: 200
+  eval_every: 100
+  eval_episodes: 1
+logging:
+  log_every: 50
+  progress: false

@@ -1,0 +1,97 @@
+"""MJX environments: the Env contract, wrappers and a registry of tasks.
+
+    import envs
+    env = envs.make("humanoid-walk")              # one env; reset(key), step(state, action)
+    env = envs.make("cartpole-swingup", episode_length=100)
+    batched = envs.wrap_for_training(env, num_envs=16)
+
+Importing this package is cheap: a task module (and MJX) loads only when it is made.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from typing import Any, Callable
+
+from envs.wrappers import wrap_for_training  # noqa: F401  (re-exported)
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    """How to build one registered task."""
+
+    module: str
+    config_class: str
+    factory: Callable[[Any, Any], Any]  # (module, config) -> Env
+    defaults: dict[str, Any] = dataclasses.field(default_factory=dict)
+    summary: str = ""
+
+
+def _cartpole(swing_up):
+    return lambda mod, cfg: mod.Cartpole(swing_up, cfg)
+
+
+_REGISTRY: dict[str, TaskSpec] = {
+    "cartpole-balance": TaskSpec("envs.tasks.cartpole", "CartpoleConfig", _cartpole(False),
+                                 summary="DMC cartpole, start near upright"),
+    "cartpole-swingup": TaskSpec("envs.tasks.cartpole", "CartpoleConfig", _cartpole(True),
+                                 summary="DMC cartpole, start hanging down"),
+    "pendulum-swingup": TaskSpec("envs.tasks.pendulum", "PendulumConfig",
+                                 lambda mod, cfg: mod.PendulumSwingup(cfg),
+                                 summary="DMC pendulum, sparse upright reward"),
+    "humanoid-stand": TaskSpec("envs.tasks.humanoid", "HumanoidConfig", lambda mod, cfg: mod.Humanoid(cfg),
+                               defaults={"move_speed": 0.0}, summary="DMC humanoid, stand (head >= 1.4 m)"),
+    "humanoid-walk": TaskSpec("envs.tasks.humanoid", "HumanoidConfig", lambda mod, cfg: mod.Humanoid(cfg),
+                              defaults={"move_speed": 1.0}, summary="DMC humanoid, walk at 1 m/s"),
+    "humanoid-run": TaskSpec("envs.tasks.humanoid", "HumanoidConfig", lambda mod, cfg: mod.Humanoid(cfg),
+                             defaults={"move_speed": 10.0}, summary="DMC humanoid, run at 10 m/s"),
+}
+
+
+def names() -> list[str]:
+    """Every registered task name, sorted."""
+    return sorted(_REGISTRY)
+
+
+def summary(name: str) -> str:
+    return _spec(name).summary
+
+
+def _spec(name: str) -> TaskSpec:
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown task '{name}'; valid tasks: {', '.join(names())}")
+    return _REGISTRY[name]
+
+
+def task_config(name: str, **overrides):
+    """The task's frozen config with ``overrides`` applied.
+
+    Raises:
+        ValueError: unknown task, or an override that the task does not have (listing valid ones).
+    """
+    spec = _spec(name)
+    module = importlib.import_module(spec.module)
+    config_cls = getattr(module, spec.config_class)
+    valid = [f.name for f in dataclasses.fields(config_cls)]
+    unknown = sorted(set(overrides) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown override '{unknown[0]}' for task '{name}'; valid overrides: {', '.join(valid)}")
+    return config_cls(**{**spec.defaults, **overrides})
+
+
+def make(name: str, **overrides):
+    """Build one (unbatched) environment of task ``name``.
+
+    Args:
+        name: a registered task (see :func:`names`).
+        **overrides: fields of the task's config, e.g. ``episode_length=100``. ``None``
+            values are ignored (they mean "task default").
+
+    Raises:
+        ValueError: unknown task or override, listing the valid ones.
+    """
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    spec = _spec(name)
+    config = task_config(name, **overrides)
+    return spec.factory(importlib.import_module(spec.module), config)

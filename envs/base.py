@@ -1,0 +1,248 @@
+"""The environment contract shared by every task.
+
+An environment is a pair of pure functions on a :class:`State`::
+
+    state = env.reset(key)            # key: a jax.random.PRNGKey (uint32[2])
+    state = env.step(state, action)   # action: float32[action_size] in [-1, 1]
+
+Single environments are unbatched; :class:`envs.wrappers.VmapWrapper` adds the env axis.
+MJX tasks (:class:`MjxEnv`) run ``n_substeps`` physics steps per control step as an inner
+``lax.scan`` and repeat each action ``action_repeat`` times (rewards summed).
+
+Timing convention (as ``mjx.step`` leaves its data): positions, orientations and velocities
+derived by kinematics (``xpos``, ``xmat``, ``cvel``) are those computed inside the last physics
+substep, before its integration; ``qpos``/``qvel`` are after integration. Rewards read data
+as it is, without an extra ``forward`` call.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from flax import struct
+from mujoco import mjx
+
+
+@struct.dataclass
+class State:
+    """One environment's state (leading axes are added by wrappers).
+
+    Attributes:
+        data: physics state (``mjx.Data`` for MJX tasks).
+        obs: float32[obs_size] observation.
+        reward: float32[] reward of the last step (summed over the action repeat).
+        done: bool[] the episode ended at this step (terminated or truncated).
+        metrics: ``{"reward/<term>": float32[]}`` per-step reward terms (mean over repeats).
+        info: task and wrapper bookkeeping (``terminated``, ``truncated``, ``steps``, ...).
+    """
+
+    data: Any
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict[str, jax.Array]
+    info: dict[str, Any]
+
+
+class Env(abc.ABC):
+    """Abstract environment: pure ``reset`` and ``step``."""
+
+    @abc.abstractmethod
+    def reset(self, key: jax.Array) -> State:
+        """Start an episode from a random initial state drawn with ``key``."""
+
+    @abc.abstractmethod
+    def step(self, state: State, action: jax.Array) -> State:
+        """Advance one agent step."""
+
+    @property
+    def observation_size(self) -> int:
+        """Size of the last axis of ``obs``, found by tracing ``reset`` abstractly."""
+        return int(jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1])
+
+    @property
+    @abc.abstractmethod
+    def action_size(self) -> int:
+        """Number of action dimensions; actions live in [-1, 1]."""
+
+    @property
+    @abc.abstractmethod
+    def episode_length(self) -> int:
+        """Agent steps per episode before truncation."""
+
+    @property
+    @abc.abstractmethod
+    def dt(self) -> float:
+        """Simulated seconds per agent step."""
+
+    @property
+    def unwrapped(self) -> "Env":
+        return self
+
+
+def match_dtypes(new: Any, like: Any) -> Any:
+    """Cast every leaf of ``new`` to the dtype of the same leaf in ``like``.
+
+    MJX leaves can change dtype or become weakly typed across a step; a ``lax.scan`` whose
+    carry changes type fails, and a jit whose input types change recompiles.
+    """
+    return jax.tree.map(lambda n, l: jnp.asarray(n).astype(l.dtype), new, like)
+
+
+class MjxEnv(Env):
+    """Base for MuJoCo MJX tasks.
+
+    Subclasses implement ``_reset_data``, ``_observe`` and ``_reward``; this class owns the
+    physics loop, the action mapping onto actuator ranges and the action repeat.
+    """
+
+    #: (min, max) of one control step's reward; an agent step sums ``action_repeat`` of them.
+    control_reward_range: tuple[float, float] = (0.0, 1.0)
+
+    def __init__(
+        self,
+        mj_model: mujoco.MjModel,
+        *,
+        n_substeps: int,
+        action_repeat: int,
+        episode_length: int,
+    ):
+        for name, value in (("n_substeps", n_substeps), ("action_repeat", action_repeat),
+                            ("episode_length", episode_length)):
+            if int(value) != value or value <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        self._mj_model = mj_model
+        self._mjx_model = mjx.put_model(mj_model, impl="jax")
+        self._n_substeps = int(n_substeps)
+        self._action_repeat = int(action_repeat)
+        self._episode_length = int(episode_length)
+        lo, hi = mj_model.actuator_ctrlrange.T
+        self._ctrl_lo = jnp.asarray(lo, jnp.float32)
+        self._ctrl_hi = jnp.asarray(hi, jnp.float32)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        return self._mj_model
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        return self._mjx_model
+
+    @property
+    def action_size(self) -> int:
+        return int(self._mj_model.nu)
+
+    @property
+    def episode_length(self) -> int:
+        return self._episode_length
+
+    @property
+    def action_repeat(self) -> int:
+        return self._action_repeat
+
+    @property
+    def n_substeps(self) -> int:
+        """Physics steps per control step."""
+        return self._n_substeps
+
+    @property
+    def physics_steps_per_step(self) -> int:
+        """Physics steps per agent step."""
+        return self._n_substeps * self._action_repeat
+
+    @property
+    def dt(self) -> float:
+        return float(self._mj_model.opt.timestep) * self.physics_steps_per_step
+
+    @property
+    def reward_range(self) -> tuple[float, float]:
+        """(min, max) of one agent step's reward."""
+        lo, hi = self.control_reward_range
+        return lo * self._action_repeat, hi * self._action_repeat
+
+    # ------------------------------------------------------------------ task hooks
+    @abc.abstractmethod
+    def _reset_data(self, key: jax.Array) -> tuple[mjx.Data, dict[str, Any]]:
+        """Random initial physics state (after ``mjx.forward``) and task info."""
+
+    @abc.abstractmethod
+    def _observe(self, data: mjx.Data, info: dict[str, Any]) -> jax.Array:
+        """float32[obs_size] observation."""
+
+    @abc.abstractmethod
+    def _reward(
+        self, data: mjx.Data, action: jax.Array, info: dict[str, Any]
+    ) -> tuple[jax.Array, dict[str, jax.Array], jax.Array, dict[str, Any]]:
+        """After one control step: (reward, terms, terminated, new info)."""
+
+    # ------------------------------------------------------------------ helpers
+    def action_to_ctrl(self, action: jax.Array) -> jax.Array:
+        """Map [-1, 1] linearly onto each actuator's ctrlrange."""
+        action = jnp.clip(action, -1.0, 1.0)
+        return self._ctrl_lo + (action + 1.0) * 0.5 * (self._ctrl_hi - self._ctrl_lo)
+
+    def make_data(self, qpos: jax.Array, qvel: jax.Array | None = None) -> mjx.Data:
+        """Physics data at ``qpos``/``qvel`` with kinematics, collisions and forces computed."""
+        data = mjx.make_data(self._mjx_model)
+        qvel = jnp.zeros(self._mj_model.nv, jnp.float32) if qvel is None else qvel
+        data = data.replace(qpos=qpos.astype(data.qpos.dtype), qvel=qvel.astype(data.qvel.dtype))
+        return mjx.forward(self._mjx_model, data)
+
+    def physics_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+        """``n_substeps`` physics steps at fixed ``ctrl`` (inner ``lax.scan``)."""
+        data = data.replace(ctrl=ctrl.astype(data.ctrl.dtype))
+
+        def substep(d, _):
+            return match_dtypes(mjx.step(self._mjx_model, d), d), None
+
+        data, _ = jax.lax.scan(substep, data, None, length=self._n_substeps)
+        return data
+
+    # ------------------------------------------------------------------ contract
+    def reset(self, key: jax.Array) -> State:
+        data, info = self._reset_data(key)
+        obs = self._observe(data, info).astype(jnp.float32)
+        zero_action = jnp.zeros(self.action_size, jnp.float32)
+        terms_shape = jax.eval_shape(lambda: self._reward(data, zero_action, info)[1])
+        metrics = {f"reward/{k}": jnp.zeros((), jnp.float32) for k in terms_shape}
+        return State(
+            data=data,
+            obs=obs,
+            reward=jnp.zeros((), jnp.float32),
+            done=jnp.zeros((), jnp.bool_),
+            metrics=metrics,
+            info=info,
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        action = jnp.clip(action.astype(jnp.float32), -1.0, 1.0)
+        ctrl = self.action_to_ctrl(action)
+
+        def control_step(carry, _):
+            data, info, terminated = carry
+            data = self.physics_step(data, ctrl)
+            reward, terms, term_now, new_info = self._reward(data, action, info)
+            # No reward after the episode terminated inside the repeat.
+            reward = jnp.where(terminated, 0.0, reward)
+            carry = (data, match_dtypes(new_info, info), terminated | term_now)
+            return carry, (reward.astype(jnp.float32), {k: v.astype(jnp.float32) for k, v in terms.items()})
+
+        init = (state.data, state.info, jnp.zeros((), jnp.bool_))
+        (data, info, terminated), (rewards, terms) = jax.lax.scan(
+            control_step, init, None, length=self._action_repeat
+        )
+        obs = self._observe(data, info).astype(jnp.float32)
+        metrics = {f"reward/{k}": jnp.mean(v) for k, v in terms.items()}
+        return State(
+            data=data,
+            obs=obs,
+            reward=jnp.sum(rewards),
+            done=terminated,
+            metrics=metrics,
+            info=info,
+        )

@@ -1,0 +1,1 @@
+"""Task definitions, one domain per module."""

@@ -1,0 +1,150 @@
+"""Wrappers that compose around an :class:`envs.base.Env`.
+
+Training uses ``wrap_for_training(env, num_envs)`` =
+``VmapWrapper(AutoResetWrapper(EpisodeWrapper(env)), num_envs)``.
+
+Info keys added here (per env):
+    steps         int32[]  agent steps taken in the current episode
+    terminated    bool[]   the task ended the episode at this step (no bootstrap)
+    truncated     bool[]   the time limit ended it (bootstrap through it)
+    episode_return float32[] return of the current episode so far
+    final_obs     float32[obs]  observation reached by this step, before any auto-reset
+                           (the next-observation of the transition when ``done``)
+    final_return  float32[] the finished episode's return when ``done`` (else the running one)
+    final_steps   int32[]  the finished episode's length when ``done``
+    rng           uint32[2] key that draws the next episode's random reset
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from envs.base import Env, State
+
+
+class Wrapper(Env):
+    """Delegates everything not overridden to the wrapped env."""
+
+    def __init__(self, env: Env):
+        self.env = env
+
+    def reset(self, key: jax.Array) -> State:
+        return self.env.reset(key)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return self.env.step(state, action)
+
+    @property
+    def observation_size(self) -> int:
+        return self.env.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self.env.action_size
+
+    @property
+    def episode_length(self) -> int:
+        return self.env.episode_length
+
+    @property
+    def dt(self) -> float:
+        return self.env.dt
+
+    @property
+    def unwrapped(self) -> Env:
+        return self.env.unwrapped
+
+    def __getattr__(self, name):
+        # Only reached for attributes not found normally (e.g. mj_model, reward_range).
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+
+class EpisodeWrapper(Wrapper):
+    """Counts steps, truncates at ``episode_length``, keeps terminated and truncated apart."""
+
+    def reset(self, key: jax.Array) -> State:
+        state = self.env.reset(key)
+        info = dict(state.info)
+        info["steps"] = jnp.zeros((), jnp.int32)
+        info["terminated"] = jnp.zeros((), jnp.bool_)
+        info["truncated"] = jnp.zeros((), jnp.bool_)
+        info["episode_return"] = jnp.zeros((), jnp.float32)
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        steps = state.info["steps"] + 1
+        episode_return = state.info["episode_return"]
+        state = self.env.step(state, action)
+        terminated = state.done
+        truncated = (steps >= self.episode_length) & ~terminated
+        info = dict(state.info)
+        info["steps"] = steps
+        info["terminated"] = terminated
+        info["truncated"] = truncated
+        info["episode_return"] = episode_return + state.reward
+        return state.replace(done=terminated | truncated, info=info)
+
+
+class AutoResetWrapper(Wrapper):
+    """Starts a fresh random episode (a new key each time) wherever ``done``.
+
+    The returned state's ``reward``, ``done``, ``metrics``, ``terminated`` and
+    ``truncated`` are those of the step just taken; ``obs``, ``data`` and the rest of
+    ``info`` already belong to the new episode where ``done``. ``final_obs`` keeps the
+    observation the step reached.
+    """
+
+    _KEEP = ("terminated", "truncated")
+
+    def reset(self, key: jax.Array) -> State:
+        key, reset_key = jax.random.split(key)
+        state = self.env.reset(reset_key)
+        info = dict(state.info)
+        info["rng"] = key
+        info["final_obs"] = state.obs
+        info["final_return"] = jnp.zeros((), jnp.float32)
+        info["final_steps"] = jnp.zeros((), jnp.int32)
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        key, reset_key = jax.random.split(state.info["rng"])
+        inner_info = {k: v for k, v in state.info.items() if k not in ("rng", "final_obs", "final_return", "final_steps")}
+        stepped = self.env.step(state.replace(info=inner_info), action)
+        fresh = self.env.reset(reset_key)
+        done = stepped.done
+
+        def pick(new, old):
+            return jnp.where(done, new, old)
+
+        data = jax.tree.map(pick, fresh.data, stepped.data)
+        obs = pick(fresh.obs, stepped.obs)
+        info = {k: pick(fresh.info[k], v) if k not in self._KEEP else v for k, v in stepped.info.items()}
+        info["rng"] = key
+        info["final_obs"] = stepped.obs
+        info["final_return"] = stepped.info["episode_return"]
+        info["final_steps"] = stepped.info["steps"]
+        return stepped.replace(data=data, obs=obs, info=info)
+
+
+class VmapWrapper(Wrapper):
+    """Batches ``num_envs`` copies: ``reset(key)`` splits the key; ``step`` is vmapped."""
+
+    def __init__(self, env: Env, num_envs: int):
+        super().__init__(env)
+        if int(num_envs) != num_envs or num_envs <= 0:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.num_envs = int(num_envs)
+
+    def reset(self, key: jax.Array) -> State:
+        return jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return jax.vmap(self.env.step)(state, action)
+
+
+def wrap_for_training(env: Env, num_envs: int) -> VmapWrapper:
+    """Episode bookkeeping, fresh random auto-reset, then ``num_envs`` vectorized copies."""
+    return VmapWrapper(AutoResetWrapper(EpisodeWrapper(env)), num_envs)

@@ -1,0 +1,523 @@
+"""Configuration: frozen dataclasses grouped by concern, YAML files, typed overrides.
+
+A config is resolved in this order, each layer overriding the previous one:
+
+1. the dataclass defaults below (TD-MPC2 defaults for a 5M model, see ../shared/DESIGN.md);
+2. ``config=PATH``: a saved ``config.yaml`` of an earlier run (to reproduce it);
+3. ``configs/<algo>.yaml`` for the chosen ``algo=`` (one file per algorithm variant);
+4. ``preset=NAME``: ``configs/presets/NAME.yaml`` (e.g. ``cpu``: a tiny model for a CPU);
+5. the remaining ``key=value`` overrides, left to right.
+
+A key is ``section.field`` or, where the field name is unique across sections, just
+``field`` (``task=``, ``steps=``, ``seeds=``). Values are parsed by the field's declared
+type. Every mistake raises :class:`ConfigError` with one line naming the offending key and
+the valid choices, before any work is done. Nothing here mutates a config: every change
+returns a new frozen object.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import types
+import typing
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A config key, value, preset or file is invalid. The message is one line."""
+
+
+# --------------------------------------------------------------------------- sections
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Which task and how many vectorized copies of it per seed."""
+
+    task: str = "humanoid-walk"
+    num_envs: int = 16
+    # None keeps the task's own default (see `gem-mjx tasks`).
+    episode_length: int | None = None
+    action_repeat: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """World-model and policy network sizes (TD-MPC2's 5M model by default)."""
+
+    size: str = "5M"
+    latent_dim: int = 512
+    enc_dim: int = 256
+    num_enc_layers: int = 2
+    mlp_dim: int = 512
+    num_q: int = 5
+    num_bins: int = 101
+    vmin: float = -10.0
+    vmax: float = 10.0
+    simnorm_dim: int = 8
+    dropout: float = 0.01
+    log_std_min: float = -10.0
+    log_std_max: float = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """MPPI in latent space."""
+
+    horizon: int = 3
+    num_samples: int = 512
+    iterations: int = 6
+    # Added to `iterations` when the action has at least 20 dimensions (TD-MPC2).
+    extra_iterations_large_action: int = 2
+    num_elites: int = 64
+    num_pi_trajs: int = 24
+    min_std: float = 0.05
+    max_std: float = 2.0
+    temperature: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """On-device ring buffer, per seed."""
+
+    capacity: int = 1_000_000
+    batch_size: int = 256
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """Losses and optimizer."""
+
+    lr: float = 3e-4
+    enc_lr_scale: float = 0.3
+    grad_clip_norm: float = 20.0
+    policy_adam_eps: float = 1e-5
+    tau: float = 0.01
+    rho: float = 0.5
+    consistency_coef: float = 20.0
+    reward_coef: float = 0.1
+    value_coef: float = 0.1
+    entropy_coef: float = 1e-4
+    discount_min: float = 0.95
+    discount_max: float = 0.995
+
+
+@dataclasses.dataclass(frozen=True)
+class GatingConfig:
+    """Gated Planning Distillation (GEM-MPC)."""
+
+    gate_bc: bool = True
+    gate_reg: bool = True
+    n_bc: int = 16
+    n_reg: int = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The training job."""
+
+    algo: str = "gem"
+    # Agent steps per seed, summed over that seed's envs (the unit of published curves).
+    steps: int = 1_000_000
+    seed: int = 0
+    seeds: int = 1
+    # Gradient updates per agent step: a scan step does num_envs * utd updates.
+    utd: float = 1.0
+    # None: max(1000, 5 * episode_length) random steps (TD-MPC2).
+    seed_steps: int | None = None
+    eval_every: int = 10_000
+    eval_episodes: int = 10
+
+
+@dataclasses.dataclass(frozen=True)
+class LoggingConfig:
+    """Where results go and how often."""
+
+    run_dir: str | None = None
+    log_every: int = 1_000
+    progress: bool = True
+    record: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The whole resolved configuration of one run."""
+
+    env: EnvConfig = EnvConfig()
+    model: ModelConfig = ModelConfig()
+    planner: PlannerConfig = PlannerConfig()
+    replay: ReplayConfig = ReplayConfig()
+    optim: OptimConfig = OptimConfig()
+    gating: GatingConfig = GatingConfig()
+    train: TrainConfig = TrainConfig()
+    logging: LoggingConfig = LoggingConfig()
+    # Name of the preset that was applied, kept so that config.yaml says how it was made.
+    preset: str | None = None
+
+
+SECTIONS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Config) if f.name != "preset")
+_SPECIAL_KEYS = ("algo", "preset", "config")
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+# --------------------------------------------------------------------------- files
+
+
+def config_dir() -> Path:
+    """The folder of YAML configs: the repo's ``configs/`` or, installed, ``gem_mjx.configs``."""
+    if CONFIG_DIR.is_dir():
+        return CONFIG_DIR
+    from importlib import resources
+
+    return Path(str(resources.files("gem_mjx.configs")))
+
+
+def preset_names() -> list[str]:
+    """Names accepted by ``preset=``."""
+    return sorted(p.stem for p in (config_dir() / "presets").glob("*.yaml"))
+
+
+def algo_config_names() -> list[str]:
+    """Algorithm variants that have a ``configs/<algo>.yaml``."""
+    return sorted(p.stem for p in config_dir().glob("*.yaml") if p.stem != "defaults")
+
+
+def config_files() -> list[Path]:
+    """Every YAML file shipped in ``configs/``."""
+    return sorted(config_dir().rglob("*.yaml"))
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except yaml.YAMLError as err:
+        raise ConfigError(f"config file {path} is not valid YAML: {str(err).splitlines()[0]}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+# --------------------------------------------------------------------------- typing
+
+
+def _field_types(section_cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(section_cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(section_cls)}
+
+
+def _section_classes() -> dict[str, type]:
+    hints = typing.get_type_hints(Config)
+    return {name: hints[name] for name in SECTIONS}
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return " or ".join(_type_name(a) for a in args) + " or none"
+    if origin is tuple:
+        return f"list of {_type_name(typing.get_args(tp)[0])}"
+    return getattr(tp, "__name__", str(tp))
+
+
+_TRUE = {"true", "yes", "on", "1"}
+_FALSE = {"false", "no", "off", "0"}
+
+
+def parse_value(key: str, raw: Any, tp: Any) -> Any:
+    """Convert ``raw`` (a command-line string or a YAML value) to type ``tp``.
+
+    Raises:
+        ConfigError: naming ``key``, the value and the expected type.
+    """
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if raw is None or (isinstance(raw, str) and raw.strip().lower() in ("none", "null", "~")):
+            if type(None) in args:
+                return None
+        inner = [a for a in args if a is not type(None)]
+        for candidate in inner:
+            try:
+                return parse_value(key, raw, candidate)
+            except ConfigError:
+                continue
+        raise ConfigError(f"bad value for {key}: {raw!r} is not {_type_name(tp)}")
+    if origin is tuple:
+        (elem,) = typing.get_args(tp)[:1]
+        if isinstance(raw, str):
+            text = raw.strip().strip("[]()")
+            items = [t.strip() for t in text.split(",") if t.strip()]
+        elif isinstance(raw, (list, tuple)):
+            items = list(raw)
+        else:
+            raise ConfigError(f"bad value for {key}: {raw!r} is not {_type_name(tp)}")
+        return tuple(parse_value(key, item, elem) for item in items)
+    if tp is bool:
+        if isinstance(raw, bool):
+            return raw
+        if isinstance(raw, str) and raw.strip().lower() in _TRUE | _FALSE:
+            return raw.strip().lower() in _TRUE
+        raise ConfigError(f"bad value for {key}: {raw!r} is not a bool (true or false)")
+    if tp is int:
+        if isinstance(raw, bool):
+            raise ConfigError(f"bad value for {key}: {raw!r} is not an int")
+        if isinstance(raw, int):
+            return raw
+        try:
+            number = float(str(raw).replace("_", "")) if not isinstance(raw, float) else raw
+        except ValueError:
+            raise ConfigError(f"bad value for {key}: {raw!r} is not an int") from None
+        if not float(number).is_integer():
+            raise ConfigError(f"bad value for {key}: {raw!r} is not an int")
+        return int(number)
+    if tp is float:
+        if isinstance(raw, bool):
+            raise ConfigError(f"bad value for {key}: {raw!r} is not a float")
+        try:
+            return float(str(raw).replace("_", "")) if not isinstance(raw, (int, float)) else float(raw)
+        except ValueError:
+            raise ConfigError(f"bad value for {key}: {raw!r} is not a float") from None
+    if tp is str:
+        if isinstance(raw, (dict, list, bool)) or raw is None:
+            raise ConfigError(f"bad value for {key}: {raw!r} is not a string")
+        return str(raw)
+    raise TypeError(f"config field {key} has unsupported type {tp}")
+
+
+# --------------------------------------------------------------------------- keys
+
+
+def valid_keys() -> list[str]:
+    """Every ``section.field`` key, in declaration order."""
+    return [f"{s}.{f}" for s, cls in _section_classes().items() for f in _field_types(cls)]
+
+
+def _short_key_index() -> dict[str, list[str]]:
+    index: dict[str, list[str]] = {}
+    for full in valid_keys():
+        index.setdefault(full.split(".", 1)[1], []).append(full)
+    return index
+
+
+def resolve_key(key: str) -> tuple[str, str]:
+    """Map ``field`` or ``section.field`` to ``(section, field)``.
+
+    Raises:
+        ConfigError: for unknown or ambiguous keys, listing the valid ones.
+    """
+    if "." in key:
+        section, name = key.split(".", 1)
+        classes = _section_classes()
+        if section not in classes:
+            raise ConfigError(f"unknown config section '{section}' in '{key}'; valid sections: {', '.join(classes)}")
+        fields = _field_types(classes[section])
+        if name not in fields:
+            raise ConfigError(
+                f"unknown config key '{key}'{_did_you_mean(key)}; valid keys of {section}: "
+                + ", ".join(f"{section}.{f}" for f in fields)
+            )
+        return section, name
+    matches = _short_key_index().get(key, [])
+    if len(matches) == 1:
+        return tuple(matches[0].split(".", 1))  # type: ignore[return-value]
+    if len(matches) > 1:
+        raise ConfigError(f"ambiguous config key '{key}': use one of {', '.join(matches)}")
+    raise ConfigError(
+        f"unknown config key '{key}'{_did_you_mean(key)}; valid keys: {', '.join(valid_keys())}"
+    )
+
+
+def _did_you_mean(key: str) -> str:
+    candidates = valid_keys() + list(_short_key_index())
+    close = difflib.get_close_matches(key, candidates, n=3, cutoff=0.6)
+    return f" (did you mean {' or '.join(close)}?)" if close else ""
+
+
+# --------------------------------------------------------------------------- building
+
+
+def _apply(cfg: Config, section: str, name: str, raw: Any, source: str) -> Config:
+    tp = _field_types(_section_classes()[section])[name]
+    label = f"{section}.{name}" + (f" in {source}" if source else "")
+    value = parse_value(label, raw, tp)
+    new_section = dataclasses.replace(getattr(cfg, section), **{name: value})
+    return dataclasses.replace(cfg, **{section: new_section})
+
+
+def apply_mapping(cfg: Config, data: Mapping[str, Any], source: str = "") -> Config:
+    """Apply a nested ``{section: {field: value}}`` mapping (a YAML file's content)."""
+    for section, values in data.items():
+        if section == "preset":
+            cfg = dataclasses.replace(cfg, preset=None if values is None else str(values))
+            continue
+        if section not in SECTIONS:
+            where = f" in {source}" if source else ""
+            raise ConfigError(
+                f"unknown config section '{section}'{where}; valid sections: {', '.join(SECTIONS)}, preset"
+            )
+        if not isinstance(values, Mapping):
+            raise ConfigError(f"config section '{section}' in {source or 'mapping'} must be a mapping of keys")
+        for name, raw in values.items():
+            fields = _field_types(_section_classes()[section])
+            if name not in fields:
+                raise ConfigError(
+                    f"unknown config key '{section}.{name}'" + (f" in {source}" if source else "")
+                    + f"; valid keys of {section}: " + ", ".join(f"{section}.{f}" for f in fields)
+                )
+            cfg = _apply(cfg, section, name, raw, source)
+    return cfg
+
+
+def parse_overrides(tokens: Iterable[str]) -> list[tuple[str, str]]:
+    """Split ``key=value`` tokens. A token without ``=`` is an error."""
+    pairs = []
+    for token in tokens:
+        key, sep, value = token.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"bad argument '{token}': expected key=value (e.g. task=humanoid-walk steps=100000)")
+        pairs.append((key.strip(), value))
+    return pairs
+
+
+def load(overrides: Sequence[str] | Mapping[str, Any] = (), base: Config | None = None) -> Config:
+    """Resolve a config from defaults, files and ``key=value`` overrides.
+
+    Args:
+        overrides: command-line tokens ``["task=cartpole-swingup", "model.latent_dim=64"]``
+            or a mapping ``{"task": "cartpole-swingup"}``. ``config=PATH``, ``algo=NAME`` and
+            ``preset=NAME`` are applied first, in that order, wherever they stand.
+        base: start from this config instead of the defaults.
+
+    Returns:
+        A new frozen :class:`Config`; ``base`` and the files are not modified.
+
+    Raises:
+        ConfigError: unknown key, bad value, unknown preset or unreadable file.
+    """
+    if isinstance(overrides, Mapping):
+        pairs = [(str(k), v) for k, v in overrides.items()]
+    else:
+        pairs = parse_overrides(overrides)
+    special = {k: v for k, v in pairs if k in _SPECIAL_KEYS}
+    rest = [(k, v) for k, v in pairs if k not in _SPECIAL_KEYS]
+
+    cfg = base if base is not None else Config()
+    if "config" in special:
+        cfg = apply_mapping(Config(), _read_yaml(Path(special["config"])), source=str(special["config"]))
+    if "algo" in special:
+        cfg = _apply(cfg, "train", "algo", special["algo"], "")
+    # A saved config is already resolved: its algo file is re-applied only if algo= is given.
+    algo_file = config_dir() / f"{cfg.train.algo}.yaml"
+    if ("algo" in special or "config" not in special) and algo_file.is_file():
+        cfg = apply_mapping(cfg, _read_yaml(algo_file), source=f"configs/{algo_file.name}")
+    if "preset" in special and special["preset"] not in (None, "", "none"):
+        name = str(special["preset"])
+        path = config_dir() / "presets" / f"{name}.yaml"
+        if not path.is_file():
+            raise ConfigError(f"unknown preset '{name}'; valid presets: {', '.join(preset_names())}")
+        cfg = apply_mapping(cfg, _read_yaml(path), source=f"configs/presets/{name}.yaml")
+        cfg = dataclasses.replace(cfg, preset=name)
+    for key, raw in rest:
+        section, name = resolve_key(key)
+        cfg = _apply(cfg, section, name, raw, "")
+    return cfg
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    """A plain nested dict (lists for tuples), as written to ``config.yaml``."""
+
+    def plain(value: Any) -> Any:
+        if isinstance(value, tuple):
+            return [plain(v) for v in value]
+        return value
+
+    out: dict[str, Any] = {}
+    for section in SECTIONS:
+        out[section] = {k: plain(v) for k, v in dataclasses.asdict(getattr(cfg, section)).items()}
+    out["preset"] = cfg.preset
+    return out
+
+
+def save(cfg: Config, path: str | Path) -> Path:
+    """Write the fully resolved config as YAML (atomically: temp file, then rename)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    tmp.replace(path)
+    return path
+
+
+def load_file(path: str | Path) -> Config:
+    """Load a saved ``config.yaml`` (strictly: unknown keys are errors)."""
+    return apply_mapping(Config(), _read_yaml(Path(path)), source=str(path))
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def validate(cfg: Config) -> Config:
+    """Check values that any command needs to be sane; return ``cfg`` unchanged.
+
+    Raises:
+        ConfigError: naming the first offending key and what is valid.
+    """
+    import envs  # local: keeps `import gem_mjx.config` light
+
+    if cfg.env.task not in envs.names():
+        raise ConfigError(f"unknown task '{cfg.env.task}'; valid tasks: {', '.join(envs.names())}")
+    positive = {
+        "env.num_envs": cfg.env.num_envs,
+        "train.steps": cfg.train.steps,
+        "train.seeds": cfg.train.seeds,
+        "replay.capacity": cfg.replay.capacity,
+        "replay.batch_size": cfg.replay.batch_size,
+        "planner.horizon": cfg.planner.horizon,
+        "planner.num_samples": cfg.planner.num_samples,
+        "planner.iterations": cfg.planner.iterations,
+        "planner.num_elites": cfg.planner.num_elites,
+        "model.latent_dim": cfg.model.latent_dim,
+        "model.mlp_dim": cfg.model.mlp_dim,
+        "model.num_q": cfg.model.num_q,
+        "logging.log_every": cfg.logging.log_every,
+    }
+    for key, value in positive.items():
+        if value <= 0:
+            raise ConfigError(f"{key} must be a positive integer, got {value}")
+    for key in ("env.episode_length", "env.action_repeat", "train.seed_steps"):
+        section, name = key.split(".")
+        value = getattr(getattr(cfg, section), name)
+        if value is not None and value <= 0:
+            raise ConfigError(f"{key} must be a positive integer or none, got {value}")
+    if cfg.train.utd <= 0 or not float(cfg.env.num_envs * cfg.train.utd).is_integer():
+        raise ConfigError(
+            f"train.utd must be positive and num_envs * utd an integer, got utd={cfg.train.utd}"
+            f" with num_envs={cfg.env.num_envs}"
+        )
+    if cfg.model.latent_dim % cfg.model.simnorm_dim:
+        raise ConfigError(
+            f"model.latent_dim ({cfg.model.latent_dim}) must be a multiple of model.simnorm_dim"
+            f" ({cfg.model.simnorm_dim})"
+        )
+    if cfg.model.num_q < 2:
+        raise ConfigError(f"model.num_q must be at least 2 (TD targets take the min of 2 heads), got {cfg.model.num_q}")
+    if not cfg.planner.num_elites <= cfg.planner.num_samples:
+        raise ConfigError(
+            f"planner.num_elites ({cfg.planner.num_elites}) must not exceed planner.num_samples"
+            f" ({cfg.planner.num_samples})"
+        )
+    if not 0 < cfg.planner.min_std <= cfg.planner.max_std:
+        raise ConfigError(
+            f"planner.min_std and planner.max_std must satisfy 0 < min_std <= max_std, got"
+            f" {cfg.planner.min_std} and {cfg.planner.max_std}"
+        )
+    return cfg
