@@ -14,7 +14,6 @@ import dataclasses
 import importlib
 from typing import Any, Callable
 
-from envs.wrappers import wrap_for_training  # noqa: F401  (re-exported)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +46,13 @@ _REGISTRY: dict[str, TaskSpec] = {
     "humanoid-run": TaskSpec("envs.tasks.humanoid", "HumanoidConfig", lambda mod, cfg: mod.Humanoid(cfg),
                              defaults={"move_speed": 10.0}, summary="DMC humanoid, run at 10 m/s"),
 }
+
+
+def wrap_for_training(env, num_envs: int):
+    """Episode bookkeeping, fresh random auto-reset, ``num_envs`` vectorized copies."""
+    from envs.wrappers import wrap_for_training as wrap
+
+    return wrap(env, num_envs)
 
 
 def names() -> list[str]:

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 from flax import struct
-from mujoco import mjx
+from envs._mjx import mjx
 
 
 @struct.dataclass

@@ -127,7 +127,7 @@ class Humanoid(MjxEnv):
         return self.make_data(qpos), {}
 
     def make_kinematics(self, qpos):
-        from mujoco import mjx
+        from envs._mjx import mjx
 
         data = mjx.make_data(self.mjx_model).replace(qpos=qpos)
         return mjx.kinematics(self.mjx_model, data)

@@ -1,0 +1,149 @@
+"""The ``gem-mjx`` command.
+
+    gem-mjx tasks                       list environments
+    gem-mjx algos                       list algorithm variants
+    gem-mjx config [key=value ...]      print the fully resolved config
+    gem-mjx train  [key=value ...]      run a training job
+    gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 ...]
+
+Errors in arguments print one line ``gem-mjx: error: ...`` and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import yaml
+
+from gem_mjx import config as config_lib
+from gem_mjx.config import ConfigError
+
+_BENCH_ENV_KEYS = {"task": str, "num_envs": int, "steps": int, "repeats": int, "seed": int}
+
+
+def _cmd_tasks(args) -> int:
+    import envs
+
+    width = max(len(n) for n in envs.names())
+    for name in envs.names():
+        print(f"{name:<{width}}  {envs.summary(name)}")
+    return 0
+
+
+def _cmd_algos(args) -> int:
+    names = config_lib.algo_config_names()
+    if not names:
+        print("no algorithm variant is implemented in this version of gem-mjx yet")
+        return 0
+    for name in names:
+        print(name)
+    return 0
+
+
+def _cmd_config(args) -> int:
+    cfg = config_lib.validate(config_lib.load(args.overrides))
+    print(yaml.safe_dump(config_lib.to_dict(cfg), sort_keys=False), end="")
+    return 0
+
+
+def _cmd_train(args) -> int:
+    cfg = config_lib.validate(config_lib.load(args.overrides))
+    available = config_lib.algo_config_names()
+    if cfg.train.algo not in available:
+        raise ConfigError(
+            f"algo '{cfg.train.algo}' is not available in this version of gem-mjx; available algos: "
+            + (", ".join(available) if available else "none yet (the training pipeline has not landed)")
+        )
+    raise ConfigError("the training pipeline has not landed in this version of gem-mjx")
+
+
+def _cmd_bench(args) -> int:
+    from gem_mjx import bench
+
+    if args.target != "env":
+        raise ConfigError(f"unknown bench target '{args.target}'; valid targets: env")
+    values: dict = {"task": config_lib.EnvConfig().task, "num_envs": 16, "steps": 100, "repeats": 5, "seed": 0}
+    task_raw: dict[str, str] = {}
+    for key, raw in config_lib.parse_overrides(args.overrides):
+        if key in _BENCH_ENV_KEYS:
+            values[key] = config_lib.parse_value(key, raw, _BENCH_ENV_KEYS[key])
+        else:
+            task_raw[key] = raw
+    import envs
+
+    if values["task"] not in envs.names():
+        raise ConfigError(f"unknown task '{values['task']}'; valid tasks: {', '.join(envs.names())}")
+    overrides = bench.parse_task_overrides(values["task"], task_raw)
+    result = bench.bench_env(**values, **overrides)
+    _print_bench_table(result)
+    return 0 if result.finite else 1
+
+
+def _print_bench_table(result) -> None:
+    header = ("task", "num_envs", "compile s", "ms/step", "env steps/s", "physics steps/s", "finite")
+    row = (
+        result.task, str(result.num_envs), f"{result.compile_s:.1f}", f"{result.step_ms:.2f}",
+        f"{result.env_steps_per_s:,.0f}", f"{result.physics_steps_per_s:,.0f}", str(result.finite),
+    )
+    widths = [max(len(h), len(c)) for h, c in zip(header, row)]
+    print(f"gem-mjx bench env on {result.device}")
+    print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
+    print("  ".join(c.rjust(w) for c, w in zip(row, widths)))
+    print(
+        f"({result.steps} agent steps per timed call, median of {result.repeats} calls after warm-up;"
+        f" {result.physics_steps_per_step} physics steps per agent step)"
+    )
+    print("markdown row:", result.markdown_row())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gem-mjx",
+        description="GEM-MPC and planning-based model-based RL on MuJoCo MJX, fully on the accelerator.",
+        epilog="Config keys are section.field or a unique field name: see `gem-mjx config`.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("tasks", help="list registered environments")
+    p.set_defaults(func=_cmd_tasks)
+    p = sub.add_parser("algos", help="list algorithm variants")
+    p.set_defaults(func=_cmd_algos)
+
+    p = sub.add_parser("config", help="print the fully resolved config for the given overrides")
+    p.add_argument("overrides", nargs="*", metavar="key=value")
+    p.set_defaults(func=_cmd_config)
+
+    p = sub.add_parser(
+        "train",
+        help="run a training job",
+        description="Run a training job, e.g. gem-mjx train algo=gem task=humanoid-walk steps=1000000 seeds=5",
+    )
+    p.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="config overrides; preset=cpu for a tiny model, config=RUN/config.yaml to reproduce")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser(
+        "bench",
+        help="measure steady-state throughput",
+        description="gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 seed=0 <task override>=...]",
+    )
+    p.add_argument("target", choices=["env"], help="what to measure")
+    p.add_argument("overrides", nargs="*", metavar="key=value")
+    p.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as err:
+        print(f"gem-mjx: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

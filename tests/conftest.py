@@ -1,0 +1,28 @@
+"""Shared test set-up: CPU only, persistent compilation cache, tiny configs.
+
+Compile time dominates this suite on a 2-core CPU, so every compiled artifact goes to a
+persistent cache that survives between runs (``GEM_MJX_JAX_CACHE`` or
+``~/.cache/gem-mjx/jax``), and fixtures that compile are session-scoped.
+"""
+
+import os
+from pathlib import Path
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+_CACHE = Path(os.environ.get("GEM_MJX_JAX_CACHE", Path.home() / ".cache" / "gem-mjx" / "jax"))
+_CACHE.mkdir(parents=True, exist_ok=True)
+jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+@pytest.fixture(scope="session")
+def tiny_config():
+    """The smallest config that exercises every code path (configs/presets/tiny.yaml)."""
+    from gem_mjx import config
+
+    return config.load(["preset=tiny"])

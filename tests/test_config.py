@@ -1,0 +1,137 @@
+import dataclasses
+import hashlib
+
+import pytest
+
+from gem_mjx import config
+from gem_mjx.config import Config, ConfigError
+
+
+def test_every_yaml_in_configs_loads():
+    files = config.config_files()
+    assert files, "configs/ ships no YAML"
+    for path in files:
+        cfg = config.apply_mapping(Config(), config._read_yaml(path), source=str(path))
+        assert isinstance(cfg, Config)
+    for name in config.preset_names():
+        cfg = config.validate(config.load([f"preset={name}"]))
+        assert cfg.preset == name
+    for name in config.algo_config_names():
+        assert config.validate(config.load([f"algo={name}"])).train.algo == name
+
+
+def test_presets_change_what_they_say():
+    cpu = config.load(["preset=cpu"])
+    assert cpu.model.latent_dim == 64 and cpu.model.size == "tiny"
+    assert Config().model.latent_dim == 512
+
+
+def test_loading_never_mutates_defaults_base_or_files():
+    before_defaults = Config()
+    hashes = {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in config.config_files()}
+    base = config.load(["task=cartpole-swingup"])
+    base_copy = dataclasses.replace(base)
+    out = config.load(["preset=cpu", "lr=1e-3", "model.latent_dim=32"], base=base)
+    assert out.optim.lr == 1e-3 and out.model.latent_dim == 32
+    assert base == base_copy and base.optim.lr == 3e-4
+    assert Config() == before_defaults
+    assert {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in config.config_files()} == hashes
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.optim.lr = 1.0  # type: ignore[misc]
+
+
+def test_overrides_are_typed():
+    cfg = config.load([
+        "steps=1e6", "capacity=1_000", "lr=3e-4", "progress=false", "record=yes",
+        "episode_length=none", "action_repeat=4", "seed_steps=null", "utd=0.5",
+        "run_dir=runs/x", "env.task=pendulum-swingup",
+    ])
+    assert cfg.train.steps == 1_000_000 and isinstance(cfg.train.steps, int)
+    assert cfg.replay.capacity == 1000
+    assert cfg.optim.lr == pytest.approx(3e-4) and isinstance(cfg.optim.lr, float)
+    assert cfg.logging.progress is False and cfg.logging.record is True
+    assert cfg.env.episode_length is None and cfg.env.action_repeat == 4
+    assert cfg.train.seed_steps is None and cfg.train.utd == 0.5
+    assert cfg.logging.run_dir == "runs/x" and cfg.env.task == "pendulum-swingup"
+
+
+def test_later_overrides_win_and_preset_applies_before_them():
+    cfg = config.load(["latent_dim=32", "preset=cpu", "latent_dim=48"])
+    assert cfg.model.latent_dim == 48
+    cfg = config.load(["latent_dim=32", "preset=cpu"])
+    assert cfg.model.latent_dim == 32
+
+
+@pytest.mark.parametrize(
+    "tokens, expected",
+    [
+        (["nope=1"], "unknown config key 'nope'"),
+        (["lr2=1"], "did you mean"),
+        (["env.nope=1"], "valid keys of env: env.task"),
+        (["nosection.lr=1"], "valid sections: env, model"),
+        (["lr=fast"], "bad value for optim.lr: 'fast' is not a float"),
+        (["num_envs=2.5"], "bad value for env.num_envs: '2.5' is not an int"),
+        (["progress=maybe"], "is not a bool"),
+        (["preset=huge"], "unknown preset 'huge'; valid presets: cpu, tiny"),
+        (["steps"], "expected key=value"),
+    ],
+)
+def test_bad_input_gives_one_line_error(tokens, expected):
+    with pytest.raises(ConfigError) as err:
+        config.load(tokens)
+    message = str(err.value)
+    assert expected in message
+    assert "\n" not in message
+
+
+def test_unknown_key_lists_all_valid_keys():
+    with pytest.raises(ConfigError) as err:
+        config.load(["zzz=1"])
+    for key in config.valid_keys():
+        assert key in str(err.value)
+
+
+def test_short_keys_are_unambiguous():
+    # Every field name is unique across sections, so `task=` / `steps=` always work.
+    index = config._short_key_index()
+    assert all(len(v) == 1 for v in index.values()), {k: v for k, v in index.items() if len(v) > 1}
+    assert config.resolve_key("steps") == ("train", "steps")
+
+
+@pytest.mark.parametrize(
+    "tokens, expected",
+    [
+        (["task=nope"], "unknown task 'nope'; valid tasks: cartpole-balance"),
+        (["num_envs=0"], "env.num_envs must be a positive integer"),
+        (["seeds=-1"], "train.seeds must be a positive integer"),
+        (["batch_size=0"], "replay.batch_size must be a positive integer"),
+        (["utd=0.3", "num_envs=4"], "num_envs * utd an integer"),
+        (["latent_dim=30"], "multiple of model.simnorm_dim"),
+        (["num_elites=1000"], "must not exceed planner.num_samples"),
+        (["episode_length=0"], "env.episode_length must be a positive integer or none"),
+    ],
+)
+def test_validate_rejects_inconsistent_values(tokens, expected):
+    with pytest.raises(ConfigError) as err:
+        config.validate(config.load(tokens))
+    assert expected in str(err.value) and "\n" not in str(err.value)
+
+
+def test_saved_config_round_trips(tmp_path):
+    cfg = config.load(["preset=cpu", "task=cartpole-swingup", "seeds=3", "lr=1e-3"])
+    path = config.save(cfg, tmp_path / "config.yaml")
+    assert config.load_file(path) == cfg
+    assert config.load([f"config={path}"]) == cfg
+    assert config.load([f"config={path}", "seeds=5"]).train.seeds == 5
+
+
+def test_saved_config_with_unknown_key_is_rejected(tmp_path):
+    path = tmp_path / "config.yaml"
+    path.write_text("env:\n  task: cartpole-swingup\n  colour: red\n")
+    with pytest.raises(ConfigError, match=r"unknown config key 'env.colour' in .*valid keys of env"):
+        config.load_file(path)
+    path.write_text("optim: [1, 2]\n")
+    with pytest.raises(ConfigError, match="must be a mapping"):
+        config.load_file(path)
+    with pytest.raises(ConfigError, match="config file not found"):
+        config.load([f"config={tmp_path / 'missing.yaml'}"])
