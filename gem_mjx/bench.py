@@ -32,10 +32,12 @@ class EnvBenchResult:
     physics_steps_per_s: float  # physics substeps per second, summed over envs
     physics_steps_per_step: int
     finite: bool
+    autoreset: bool = True
 
     def markdown_row(self) -> str:
         return (
-            f"| {self.device} | {self.task} | {self.num_envs} | {self.compile_s:.1f} | {self.step_ms:.2f} |"
+            f"| {self.device} | {self.task} | {self.num_envs} | {'on' if self.autoreset else 'off'} |"
+            f" {self.compile_s:.1f} | {self.step_ms:.2f} |"
             f" {self.env_steps_per_s:,.0f} | {self.physics_steps_per_s:,.0f} |"
         )
 
@@ -62,8 +64,11 @@ def parse_task_overrides(task: str, raw: dict[str, str]) -> dict[str, Any]:
 
 
 def bench_env(task: str, num_envs: int, steps: int = 100, repeats: int = 5, seed: int = 0,
-              **task_overrides) -> EnvBenchResult:
+              autoreset: bool = True, **task_overrides) -> EnvBenchResult:
     """Time ``steps`` batched agent steps of ``task`` over ``num_envs`` envs.
+
+    ``autoreset=False`` leaves out the fresh random reset that the training wrapper draws
+    every step (selected only where an episode ended), to measure what it costs.
 
     Returns:
         An :class:`EnvBenchResult` with the median over ``repeats`` timed calls.
@@ -72,7 +77,12 @@ def bench_env(task: str, num_envs: int, steps: int = 100, repeats: int = 5, seed
         if value <= 0:
             raise ConfigError(f"{name} must be a positive integer, got {value}")
     env = envs.make(task, **task_overrides)
-    batched = envs.wrap_for_training(env, num_envs)
+    if autoreset:
+        batched = envs.wrap_for_training(env, num_envs)
+    else:
+        from envs.wrappers import EpisodeWrapper, VmapWrapper
+
+        batched = VmapWrapper(EpisodeWrapper(env), num_envs)
     action_size = env.action_size
 
     def rollout(state, key):
@@ -118,4 +128,5 @@ def bench_env(task: str, num_envs: int, steps: int = 100, repeats: int = 5, seed
         physics_steps_per_s=env_steps_per_s * env.physics_steps_per_step,
         physics_steps_per_step=env.physics_steps_per_step,
         finite=all_finite,
+        autoreset=autoreset,
     )

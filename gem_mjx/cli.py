@@ -19,7 +19,7 @@ import yaml
 from gem_mjx import config as config_lib
 from gem_mjx.config import ConfigError
 
-_BENCH_ENV_KEYS = {"task": str, "num_envs": int, "steps": int, "repeats": int, "seed": int}
+_BENCH_ENV_KEYS = {"task": str, "num_envs": int, "steps": int, "repeats": int, "seed": int, "autoreset": bool}
 
 
 def _cmd_tasks(args) -> int:
@@ -63,7 +63,9 @@ def _cmd_bench(args) -> int:
 
     if args.target != "env":
         raise ConfigError(f"unknown bench target '{args.target}'; valid targets: env")
-    values: dict = {"task": config_lib.EnvConfig().task, "num_envs": 16, "steps": 100, "repeats": 5, "seed": 0}
+    values: dict = {
+        "task": config_lib.EnvConfig().task, "num_envs": 16, "steps": 100, "repeats": 5, "seed": 0, "autoreset": True,
+    }
     task_raw: dict[str, str] = {}
     for key, raw in config_lib.parse_overrides(args.overrides):
         if key in _BENCH_ENV_KEYS:
@@ -81,9 +83,9 @@ def _cmd_bench(args) -> int:
 
 
 def _print_bench_table(result) -> None:
-    header = ("task", "num_envs", "compile s", "ms/step", "env steps/s", "physics steps/s", "finite")
+    header = ("task", "num_envs", "autoreset", "compile s", "ms/step", "env steps/s", "physics steps/s", "finite")
     row = (
-        result.task, str(result.num_envs), f"{result.compile_s:.1f}", f"{result.step_ms:.2f}",
+        result.task, str(result.num_envs), "on" if result.autoreset else "off", f"{result.compile_s:.1f}", f"{result.step_ms:.2f}",
         f"{result.env_steps_per_s:,.0f}", f"{result.physics_steps_per_s:,.0f}", str(result.finite),
     )
     widths = [max(len(h), len(c)) for h, c in zip(header, row)]
@@ -127,7 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "bench",
         help="measure steady-state throughput",
-        description="gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 seed=0 <task override>=...]",
+        description="gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 seed=0 autoreset=true"
+        " <task override>=...]",
     )
     p.add_argument("target", choices=["env"], help="what to measure")
     p.add_argument("overrides", nargs="*", metavar="key=value")

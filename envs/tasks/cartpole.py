@@ -1,7 +1,10 @@
 """Cartpole balance and swing-up with DM Control's model and dense reward.
 
 The MJCF is authored here after DM Control's ``cartpole.xml`` (cart on a rail, one pole,
-slide force gear 10, RK4 at 0.01 s, contacts off).
+slide force gear 10, RK4 at 0.01 s, contacts off). One change for MJX: the constraint
+solver runs 1 iteration with 4 line-search steps (MuJoCo's defaults are 100 and 50). The
+only constraint is the slider's soft limit, and on a GPU every solver-loop iteration costs
+a kernel round: this makes a physics step 5x faster on an H100 (PERFORMANCE.md).
 
 TD-MPC2 convention (so curves compare with its published ones): action repeat 2, rewards
 summed over the repeat, 500 agent steps per episode (1000 control steps of 0.01 s), and
@@ -23,7 +26,7 @@ from envs.rewards import tolerance
 
 CARTPOLE_XML = """
 <mujoco model="cartpole">
-  <option timestep="0.01" integrator="RK4">
+  <option timestep="0.01" integrator="RK4" iterations="1" ls_iterations="4">
     <flag contact="disable"/>
   </option>
   <default>

@@ -1,0 +1,1 @@
+"""Rerun recordings and plots. Only this package imports rerun or matplotlib, lazily."""
