@@ -162,19 +162,22 @@ class Config:
 SECTIONS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Config) if f.name != "preset")
 _SPECIAL_KEYS = ("algo", "preset", "config")
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+# Installed from a wheel, configs/ ships as gem_mjx/configs; in a source checkout (and an
+# editable install) it is the repo's top-level configs/.
+_INSTALLED_CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+_SOURCE_CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
 # --------------------------------------------------------------------------- files
 
 
 def config_dir() -> Path:
-    """The folder of YAML configs: the repo's ``configs/`` or, installed, ``gem_mjx.configs``."""
-    if CONFIG_DIR.is_dir():
-        return CONFIG_DIR
-    from importlib import resources
-
-    return Path(str(resources.files("gem_mjx.configs")))
+    """The folder of YAML configs: ``gem_mjx/configs`` when installed, else the repo's ``configs/``."""
+    if _INSTALLED_CONFIG_DIR.is_dir():
+        return _INSTALLED_CONFIG_DIR
+    if (_SOURCE_CONFIG_DIR / "presets").is_dir():
+        return _SOURCE_CONFIG_DIR
+    raise ConfigError(f"gem-mjx configs not found in {_INSTALLED_CONFIG_DIR} or {_SOURCE_CONFIG_DIR}: reinstall gem-mjx")
 
 
 def preset_names() -> list[str]:
