@@ -185,6 +185,11 @@ def preset_names() -> list[str]:
     return sorted(p.stem for p in (config_dir() / "presets").glob("*.yaml"))
 
 
+def model_size_names() -> list[str]:
+    """Names accepted by ``size=`` (``configs/models/<size>.yaml``)."""
+    return sorted(p.stem for p in (config_dir() / "models").glob("*.yaml"))
+
+
 def algo_config_names() -> list[str]:
     """Algorithm variants that have a ``configs/<algo>.yaml``."""
     return sorted(p.stem for p in config_dir().glob("*.yaml") if p.stem != "defaults")
@@ -398,7 +403,8 @@ def load(overrides: Sequence[str] | Mapping[str, Any] = (), base: Config | None 
     Args:
         overrides: command-line tokens ``["task=cartpole-swingup", "model.latent_dim=64"]``
             or a mapping ``{"task": "cartpole-swingup"}``. ``config=PATH``, ``algo=NAME`` and
-            ``preset=NAME`` are applied first, in that order, wherever they stand.
+            ``preset=NAME`` are applied first, in that order, wherever they stand; ``size=NAME``
+            (``model.size``) applies ``configs/models/NAME.yaml`` where it stands.
         base: start from this config instead of the defaults.
 
     Returns:
@@ -432,8 +438,17 @@ def load(overrides: Sequence[str] | Mapping[str, Any] = (), base: Config | None 
         cfg = dataclasses.replace(cfg, preset=name)
     for key, raw in rest:
         section, name = resolve_key(key)
+        if (section, name) == ("model", "size"):
+            cfg = _apply_model_size(cfg, str(raw))
         cfg = _apply(cfg, section, name, raw, "")
     return cfg
+
+
+def _apply_model_size(cfg: Config, size: str) -> Config:
+    path = config_dir() / "models" / f"{size}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"unknown model size '{size}'; valid sizes: {', '.join(model_size_names())}")
+    return apply_mapping(cfg, _read_yaml(path), source=f"configs/models/{size}.yaml")
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

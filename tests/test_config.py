@@ -20,6 +20,17 @@ def test_every_yaml_in_configs_loads():
         assert config.validate(config.load([f"algo={name}"])).train.algo == name
 
 
+def test_model_sizes_select_tdmpc2_dimensions():
+    assert config.model_size_names() == ["19M", "1M", "48M", "5M"]
+    big = config.load(["size=19M"])
+    assert (big.model.enc_dim, big.model.mlp_dim, big.model.latent_dim, big.model.num_enc_layers) == (1024, 1024, 768, 3)
+    small = config.load(["model.size=1M", "latent_dim=64"])
+    assert small.model.num_q == 2 and small.model.latent_dim == 64
+    assert config.load(["size=5M"]).model == Config().model
+    with pytest.raises(ConfigError, match="unknown model size '3M'; valid sizes: 19M, 1M, 48M, 5M"):
+        config.load(["size=3M"])
+
+
 def test_presets_change_what_they_say():
     cpu = config.load(["preset=cpu"])
     assert cpu.model.latent_dim == 64 and cpu.model.size == "tiny"

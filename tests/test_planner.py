@@ -1,0 +1,96 @@
+"""MPPI on toy latent models with known optima."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gem_mjx.config import PlannerConfig
+from gem_mjx.planner import LatentModel, estimate_value, plan, warm_start
+
+A, H = 3, 3
+TARGET = jnp.array([0.6, -0.3, 0.1])
+
+
+def quadratic_model(policy_action=None):
+    """z is unused; reward -|a - TARGET|^2 at every step; the policy proposes noise."""
+
+    def policy(z, key):
+        if policy_action is not None:
+            return jnp.broadcast_to(policy_action, (z.shape[0], A))
+        return jax.random.uniform(key, (z.shape[0], A), minval=-1, maxval=1)
+
+    return LatentModel(
+        next=lambda z, a: z,
+        reward=lambda z, a: -jnp.sum((a - TARGET) ** 2, axis=-1),
+        policy=policy,
+        terminal_value=lambda z, a, key: jnp.zeros(z.shape[0]),
+    )
+
+
+CFG = PlannerConfig(horizon=H, num_samples=256, iterations=6, num_elites=32, num_pi_trajs=8,
+                    min_std=0.05, max_std=2.0, temperature=0.5)
+
+
+def run(model, key, cfg=CFG, eval_mode=True, init_mean=None):
+    init_mean = jnp.zeros((H, A)) if init_mean is None else init_mean
+    return jax.jit(lambda k: plan(model, jnp.zeros(4), init_mean, k, cfg, A, 0.99, eval_mode=eval_mode))(key)
+
+
+def test_mppi_finds_the_quadratic_optimum():
+    for seed in range(3):
+        # 9-dimensional problem (H x A), TD-MPC2's temperature, 6 iterations of 256 samples.
+        result = run(quadratic_model(), jax.random.PRNGKey(seed))
+        np.testing.assert_allclose(np.asarray(result.mean), np.broadcast_to(TARGET, (H, A)), atol=0.05)
+        np.testing.assert_allclose(np.asarray(result.action), np.asarray(TARGET), atol=0.15)
+        assert result.mean.shape == (H, A) and result.std.shape == (H, A)
+        assert float(result.value) > -0.1 * H
+
+
+def test_policy_trajectories_bias_the_plan():
+    # A perfect policy proposal makes the optimum an elite from the first iteration.
+    result = run(quadratic_model(policy_action=TARGET), jax.random.PRNGKey(0),
+                 cfg=CFG.__class__(**{**CFG.__dict__, "iterations": 1}))
+    np.testing.assert_allclose(float(result.value), 0.0, atol=1e-5)
+
+
+def test_std_bounds_and_action_box():
+    result = run(quadratic_model(), jax.random.PRNGKey(1), eval_mode=False)
+    std = np.asarray(result.std)
+    assert (std >= CFG.min_std - 1e-6).all() and (std <= CFG.max_std + 1e-6).all()
+    assert (np.abs(np.asarray(result.action)) <= 1).all()
+
+
+def test_estimate_value_against_direct_sum():
+    model = LatentModel(
+        next=lambda z, a: z + a.sum(-1, keepdims=True),
+        reward=lambda z, a: z[:, 0] * a[:, 0],
+        policy=lambda z, key: jnp.ones((z.shape[0], A)),
+        terminal_value=lambda z, a, key: 2.0 * z[:, 0],
+    )
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(5, 1))
+    actions = rng.normal(size=(H, 5, A))
+    gamma = 0.9
+    expected, zz = np.zeros(5), z[:, 0].copy()
+    for t in range(H):
+        expected += gamma**t * zz * actions[t, :, 0]
+        zz = zz + actions[t].sum(-1)
+    expected += gamma**H * 2.0 * zz
+    got = estimate_value(model, jnp.asarray(z, jnp.float32), jnp.asarray(actions, jnp.float32), gamma, jax.random.PRNGKey(0))
+    np.testing.assert_allclose(np.asarray(got), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_warm_start_shifts_and_resets():
+    prev = jnp.arange(H * A, dtype=jnp.float32).reshape(H, A)
+    shifted = np.asarray(warm_start(prev, jnp.bool_(False)))
+    np.testing.assert_array_equal(shifted[:-1], np.asarray(prev[1:]))
+    np.testing.assert_array_equal(shifted[-1], 0)
+    np.testing.assert_array_equal(np.asarray(warm_start(prev, jnp.bool_(True))), 0)
+
+
+def test_plan_is_random_only_through_its_key():
+    a = run(quadratic_model(), jax.random.PRNGKey(3), eval_mode=False)
+    b = run(quadratic_model(), jax.random.PRNGKey(3), eval_mode=False)
+    c = run(quadratic_model(), jax.random.PRNGKey(4), eval_mode=False)
+    np.testing.assert_array_equal(np.asarray(a.action), np.asarray(b.action))
+    assert not np.allclose(np.asarray(a.action), np.asarray(c.action))
