@@ -130,3 +130,83 @@ def bench_env(task: str, num_envs: int, steps: int = 100, repeats: int = 5, seed
         finite=all_finite,
         autoreset=autoreset,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainBenchResult:
+    algo: str
+    task: str
+    num_envs: int
+    seeds: int
+    model_size: str
+    utd: float
+    device: str
+    compile_s: float
+    chunk_s: float  # median wall time of one steady-state chunk
+    steps_per_chunk: int  # agent steps per seed
+    updates_per_chunk: int  # gradient updates per seed
+
+    @property
+    def env_steps_per_s(self) -> float:
+        """Agent steps per second, per seed."""
+        return self.steps_per_chunk / self.chunk_s
+
+    @property
+    def updates_per_s(self) -> float:
+        """Gradient updates per second, per seed."""
+        return self.updates_per_chunk / self.chunk_s
+
+    @property
+    def hours_per_million(self) -> float:
+        """Extrapolated wall time of 1M agent steps (all seeds at once)."""
+        return 1e6 / self.env_steps_per_s / 3600.0
+
+    @property
+    def update_ms(self) -> float:
+        """Chunk time per update of one seed (planning and physics included)."""
+        return 1000.0 * self.chunk_s / self.updates_per_chunk
+
+    def markdown_row(self) -> str:
+        return (
+            f"| {self.device} | {self.algo} | {self.task} | {self.model_size} | {self.num_envs} | {self.seeds} |"
+            f" {self.utd:g} | {self.compile_s:.1f} | {self.env_steps_per_s:,.1f} | {self.updates_per_s:,.1f} |"
+            f" {self.hours_per_million:.2f} |"
+        )
+
+
+def bench_train(cfg, chunks: int = 3) -> TrainBenchResult:
+    """Steady-state throughput of the training chunk for ``cfg``.
+
+    The seed phase is shortened to one chunk so that the first (warm-up) chunk covers it and
+    its pretraining updates; a second warm-up chunk runs steady state; then ``chunks``
+    chunks are timed (median).
+    """
+    from gem_mjx.config import validate
+    from gem_mjx.train import make_env, make_train
+
+    if chunks <= 0:
+        raise ConfigError(f"chunks must be a positive integer, got {chunks}")
+    validate(cfg)
+    env = make_env(cfg)
+    steps_per_chunk = max(1, cfg.logging.log_every // cfg.env.num_envs) * cfg.env.num_envs
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed_steps=steps_per_chunk))
+    trainer = make_train(cfg, env)
+    carry = trainer.init(cfg.train.seed)
+    start = time.perf_counter()
+    compiled = trainer.chunk.lower(carry).compile()
+    compile_s = time.perf_counter() - start
+    for _ in range(2):  # seed phase + pretraining, then one steady chunk
+        carry, summary = compiled(carry)
+    jax.block_until_ready(carry)
+    times = []
+    for _ in range(chunks):
+        start = time.perf_counter()
+        carry, summary = compiled(carry)
+        jax.block_until_ready((carry, summary))
+        times.append(time.perf_counter() - start)
+    return TrainBenchResult(
+        algo=cfg.train.algo, task=cfg.env.task, num_envs=cfg.env.num_envs, seeds=cfg.train.seeds,
+        model_size=cfg.model.size, utd=cfg.train.utd, device=device_name(), compile_s=compile_s,
+        chunk_s=statistics.median(times), steps_per_chunk=trainer.steps_per_chunk,
+        updates_per_chunk=trainer.updates_per_step * trainer.scan_steps,
+    )

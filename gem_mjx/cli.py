@@ -5,6 +5,7 @@
     gem-mjx config [key=value ...]      print the fully resolved config
     gem-mjx train  [key=value ...]      run a training job
     gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 ...]
+    gem-mjx bench train algo=tdmpc2 task=NAME num_envs=N seeds=S [chunks=3 ...]
 
 Errors in arguments print one line ``gem-mjx: error: ...`` and exit with status 2.
 """
@@ -53,16 +54,19 @@ def _cmd_train(args) -> int:
     if cfg.train.algo not in available:
         raise ConfigError(
             f"algo '{cfg.train.algo}' is not available in this version of gem-mjx; available algos: "
-            + (", ".join(available) if available else "none yet (the training pipeline has not landed)")
+            + ", ".join(available)
         )
-    raise ConfigError("the training pipeline has not landed in this version of gem-mjx")
+    from gem_mjx import run
+
+    run.train(cfg)
+    return 0
 
 
 def _cmd_bench(args) -> int:
     from gem_mjx import bench
 
-    if args.target != "env":
-        raise ConfigError(f"unknown bench target '{args.target}'; valid targets: env")
+    if args.target == "train":
+        return _bench_train(args)
     values: dict = {
         "task": config_lib.EnvConfig().task, "num_envs": 16, "steps": 100, "repeats": 5, "seed": 0, "autoreset": True,
     }
@@ -82,16 +86,47 @@ def _cmd_bench(args) -> int:
     return 0 if result.finite else 1
 
 
+def _bench_train(args) -> int:
+    from gem_mjx import bench
+
+    pairs = config_lib.parse_overrides(args.overrides)
+    chunks = 3
+    rest = []
+    for key, raw in pairs:
+        if key == "chunks":
+            chunks = config_lib.parse_value("chunks", raw, int)
+        else:
+            rest.append(f"{key}={raw}")
+    cfg = config_lib.validate(config_lib.load(rest))
+    if cfg.train.algo not in config_lib.algo_config_names():
+        raise ConfigError(f"algo '{cfg.train.algo}' is not available; available algos: "
+                          + ", ".join(config_lib.algo_config_names()))
+    r = bench.bench_train(cfg, chunks=chunks)
+    header = ("algo", "task", "model", "num_envs", "seeds", "utd", "compile s", "env steps/s/seed",
+              "updates/s/seed", "ms/update", "h per 1M steps")
+    row = (r.algo, r.task, r.model_size, str(r.num_envs), str(r.seeds), f"{r.utd:g}", f"{r.compile_s:.1f}",
+           f"{r.env_steps_per_s:,.1f}", f"{r.updates_per_s:,.1f}", f"{r.update_ms:.2f}", f"{r.hours_per_million:.2f}")
+    _print_rows(f"gem-mjx bench train on {r.device}", header, row)
+    print(f"({r.steps_per_chunk} agent steps and {r.updates_per_chunk} updates per seed per chunk, median of"
+          f" {chunks} chunks after 2 warm-up chunks; ms/update includes planning and physics)")
+    print("markdown row:", r.markdown_row())
+    return 0
+
+
+def _print_rows(title, header, row) -> None:
+    widths = [max(len(h), len(c)) for h, c in zip(header, row)]
+    print(title)
+    print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
+    print("  ".join(c.rjust(w) for c, w in zip(row, widths)))
+
+
 def _print_bench_table(result) -> None:
     header = ("task", "num_envs", "autoreset", "compile s", "ms/step", "env steps/s", "physics steps/s", "finite")
     row = (
         result.task, str(result.num_envs), "on" if result.autoreset else "off", f"{result.compile_s:.1f}", f"{result.step_ms:.2f}",
         f"{result.env_steps_per_s:,.0f}", f"{result.physics_steps_per_s:,.0f}", str(result.finite),
     )
-    widths = [max(len(h), len(c)) for h, c in zip(header, row)]
-    print(f"gem-mjx bench env on {result.device}")
-    print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
-    print("  ".join(c.rjust(w) for c, w in zip(row, widths)))
+    _print_rows(f"gem-mjx bench env on {result.device}", header, row)
     print(
         f"({result.steps} agent steps per timed call, median of {result.repeats} calls after warm-up;"
         f" {result.physics_steps_per_step} physics steps per agent step)"
@@ -130,9 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
         "bench",
         help="measure steady-state throughput",
         description="gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 seed=0 autoreset=true"
-        " <task override>=...]",
+        " <task override>=...] | gem-mjx bench train algo=tdmpc2 task=NAME num_envs=N seeds=S [chunks=3"
+        " <config key>=...]",
     )
-    p.add_argument("target", choices=["env"], help="what to measure")
+    p.add_argument("target", choices=["env", "train"], help="what to measure")
     p.add_argument("overrides", nargs="*", metavar="key=value")
     p.set_defaults(func=_cmd_bench)
     return parser

@@ -120,7 +120,8 @@ class GatingConfig:
 class TrainConfig:
     """The training job."""
 
-    algo: str = "gem"
+    # tdmpc2 until the GEM-MPC variants land (they become the default then).
+    algo: str = "tdmpc2"
     # Agent steps per seed, summed over that seed's envs (the unit of published curves).
     steps: int = 1_000_000
     seed: int = 0

@@ -40,9 +40,10 @@ def test_train_refuses_bad_keys_before_any_work(capsys, tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-def test_train_says_which_algos_exist(capsys):
-    code, _, err = run_cli(capsys, "train", "preset=cpu")
-    assert code == 2 and "algo 'gem' is not available" in err and len(err.strip().splitlines()) == 1
+def test_train_says_which_algos_exist(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "train", "algo=gem", "preset=cpu", f"run_dir={tmp_path / 'run'}")
+    assert code == 2 and "algo 'gem' is not available" in err and "tdmpc2" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
 
 
 def test_config_prints_a_loadable_resolved_config(capsys, tmp_path):
@@ -92,3 +93,17 @@ def test_console_script_runs_with_clean_output():
     assert "warp" not in proc.stdout.lower()
     proc = subprocess.run([script, "train", "task=nope"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+
+
+def test_bench_train_reports_steady_state_rates(capsys):
+    code, out, err = run_cli(capsys, "bench", "train", "algo=tdmpc2", "preset=tiny", "task=pendulum-swingup",
+                             "num_envs=2", "log_every=16", "chunks=1")
+    assert code == 0, err
+    assert "h per 1M steps" in out and "| tdmpc2 | pendulum-swingup | tiny | 2 | 1 |" in out
+
+
+def test_bench_train_rejects_bad_input(capsys):
+    code, _, err = run_cli(capsys, "bench", "train", "chunks=0", "preset=tiny")
+    assert code == 2 and "chunks must be a positive integer" in err
+    code, _, err = run_cli(capsys, "bench", "train", "algo=nope")
+    assert code == 2 and "algo 'nope' is not available; available algos: tdmpc2" in err

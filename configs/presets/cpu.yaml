@@ -1,5 +1,6 @@
-# A tiny model and planner that train a small task in minutes on a CPU.
+# A tiny model and planner that learn cartpole-swingup in minutes on a 2-core CPU.
 env:
+  task: cartpole-swingup
   num_envs: 4
 model:
   size: tiny
@@ -7,6 +8,7 @@ model:
   enc_dim: 64
   mlp_dim: 64
   simnorm_dim: 8
+  num_q: 2
 planner:
   num_samples: 64
   iterations: 3
@@ -16,5 +18,10 @@ planner:
 replay:
   capacity: 100000
   batch_size: 64
+train:
+  steps: 30000
+  seed_steps: 2000
+  eval_every: 5000
+  eval_episodes: 4
 logging:
-  log_every: 500
+  log_every: 1000

@@ -1,0 +1,208 @@
+"""The single-scan training pipeline.
+
+``make_train(cfg, env)`` returns a :class:`Trainer` whose ``chunk(carry)`` is ONE jitted
+``lax.scan`` over ``scan_steps`` steps, each of which, for every seed (``vmap``) and all
+``num_envs`` envs at once: plans (or acts randomly in the seed phase), steps MJX physics,
+writes the replay buffer, and runs the step's gradient updates as an inner loop. The seed
+phase is decided on device from the shared step counter: no updates before ``seed_steps``,
+``seed_steps * utd`` pretraining updates at the step that crosses it, then
+``num_envs * utd`` updates per step. The step counter is shared by all seeds (not
+vmapped), so these branches stay real branches under the seed ``vmap``.
+
+The host sees only chunk boundaries: metrics, evaluation, progress, logging.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from gem_mjx import agent as agent_lib
+from gem_mjx import math as gm
+from gem_mjx import replay as replay_lib
+from gem_mjx.config import Config, ConfigError
+from gem_mjx.planner import PlanResult
+from gem_mjx.types import SeedCarry, TrainCarry
+from gem_mjx.world_model import Model
+
+# Uniform(-1, 1) actions of the seed phase are stored with these first-action moments.
+_UNIFORM_STD = 1.0 / math.sqrt(3.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    cfg: Config
+    env: Any
+    model: Model
+    discount: float
+    seed_steps: int
+    updates_per_step: int
+    pretrain_updates: int
+    scan_steps: int  # scan steps per chunk
+    replay_rows: int  # rows per env
+    init: Callable[[int], TrainCarry]  # base seed -> carry on device
+    chunk: Callable[[TrainCarry], tuple[TrainCarry, dict]]  # jitted, carry donated
+    evaluate: Callable[[TrainCarry, Any], jax.Array]  # jitted: (carry, key) -> float[S] mean return
+
+    @property
+    def steps_per_chunk(self) -> int:
+        """Agent steps per seed per chunk."""
+        return self.scan_steps * self.cfg.env.num_envs
+
+
+def make_env(cfg: Config):
+    """The task of ``cfg.env`` (unbatched), with its overrides applied."""
+    try:
+        return envs.make(cfg.env.task, episode_length=cfg.env.episode_length, action_repeat=cfg.env.action_repeat)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+
+
+def make_train(cfg: Config, env) -> Trainer:
+    num_envs, num_seeds = cfg.env.num_envs, cfg.train.seeds
+    horizon, batch_size = cfg.planner.horizon, cfg.replay.batch_size
+    obs_dim, action_dim = env.observation_size, env.action_size
+    model = Model(cfg.model, obs_dim, action_dim)
+    discount = gm.discount_from_episode_length(env.episode_length, cfg.optim.discount_min, cfg.optim.discount_max)
+    seed_steps = cfg.train.seed_steps if cfg.train.seed_steps is not None else gm.seed_steps(env.episode_length)
+    updates_per_step = int(round(num_envs * cfg.train.utd))
+    pretrain_updates = int(round(seed_steps * cfg.train.utd))
+    scan_steps = max(1, cfg.logging.log_every // num_envs)
+    rows = replay_lib.rows_per_env(cfg.replay.capacity, num_envs)
+    train_env = envs.wrap_for_training(env, num_envs)
+    eval_env = envs.wrap_for_training(env, cfg.train.eval_episodes)
+
+    # ------------------------------------------------------------------ init
+    def init_seed(key) -> SeedCarry:
+        key_agent, key_env, key_run = jax.random.split(key, 3)
+        env_state = train_env.reset(key_env)
+        replay = replay_lib.add_first(replay_lib.init_replay(num_envs, rows, obs_dim, action_dim), env_state.obs)
+        return SeedCarry(
+            agent=agent_lib.init_agent(key_agent, model, cfg),
+            replay=replay,
+            env_state=env_state,
+            plan_mean=jnp.zeros((num_envs, horizon, action_dim)),
+            key=key_run,
+        )
+
+    init_seeds = jax.jit(jax.vmap(init_seed))
+
+    def init(base_seed: int) -> TrainCarry:
+        # Seed i of a sweep is the run with seed base + i.
+        keys = jnp.stack([jax.random.PRNGKey(base_seed + i) for i in range(num_seeds)])
+        carry = TrainCarry(seeds=init_seeds(keys), step=jnp.zeros((), jnp.int32))
+        return jax.device_put(carry)  # committed, like the chunk's output: no recompile
+
+    # ------------------------------------------------------------------ one scan step
+    def random_plan(key):
+        action = jax.random.uniform(key, (num_envs, action_dim), minval=-1.0, maxval=1.0)
+        return PlanResult(
+            action=action,
+            mean=jnp.zeros((num_envs, horizon, action_dim)),
+            std=jnp.full((num_envs, horizon, action_dim), _UNIFORM_STD),
+            value=jnp.zeros(num_envs),
+        )
+
+    def run_updates(agent_state, replay, n_updates, key):
+        def one(carry, key):
+            state = carry
+            key_sample, key_update = jax.random.split(key)
+            batch = replay_lib.sample(replay, key_sample, batch_size, horizon)
+            return agent_lib.update(state, batch, key_update, model, cfg, discount)
+
+        metric_shape = jax.eval_shape(lambda s, k: one(s, k)[1], agent_state, key)
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shape)
+
+        def body(i, carry):
+            state, total, key = carry
+            key, key_step = jax.random.split(key)
+            state, metrics = one(state, key_step)
+            return state, jax.tree.map(jnp.add, total, metrics), key
+
+        agent_state, total, _ = jax.lax.fori_loop(0, n_updates, body, (agent_state, zeros, key))
+        return agent_state, total
+
+    def seed_step(sc: SeedCarry, step):
+        key, key_plan, key_random, key_update = jax.random.split(sc.key, 4)
+        obs = sc.env_state.obs
+        is_first = sc.env_state.info["steps"] == 0
+        plan = jax.lax.cond(
+            step < seed_steps,
+            lambda: random_plan(key_random),
+            lambda: agent_lib.act(sc.agent, obs, sc.plan_mean, is_first, key_plan, model, cfg, discount),
+        )
+        env_state = train_env.step(sc.env_state, plan.action)
+        info = env_state.info
+        replay = replay_lib.add_step(
+            sc.replay, reached_obs=info["final_obs"], action=plan.action, reward=env_state.reward,
+            terminated=info["terminated"], truncated=info["truncated"], plan_mean=plan.mean[:, 0],
+            plan_std=plan.std[:, 0], done=env_state.done, next_obs=env_state.obs,
+        )
+        after = step + num_envs
+        n_updates = jnp.where(after < seed_steps, 0, jnp.where(step < seed_steps, pretrain_updates, updates_per_step))
+        agent_state, update_sums = run_updates(sc.agent, replay, n_updates, key_update)
+        done = env_state.done
+        out = {
+            "episodes": jnp.sum(done),
+            "return_sum": jnp.sum(jnp.where(done, info["final_return"], 0.0)),
+            "updates": n_updates,
+            "update_sums": update_sums,
+            "reward_sum": jnp.sum(env_state.reward),
+            "term_sums": {k: jnp.sum(v) for k, v in env_state.metrics.items()},
+        }
+        new = SeedCarry(agent=agent_state, replay=replay, env_state=env_state, plan_mean=plan.mean, key=key)
+        return new, out
+
+    def scan_step(carry: TrainCarry, _):
+        seeds, out = jax.vmap(seed_step, in_axes=(0, None))(carry.seeds, carry.step)
+        return TrainCarry(seeds=seeds, step=carry.step + num_envs), out
+
+    def chunk(carry: TrainCarry):
+        carry, outs = jax.lax.scan(scan_step, carry, None, length=scan_steps)
+        # Reduce over the chunk's scan steps on device: per-seed summaries only reach the host.
+        updates = jnp.sum(outs["updates"], axis=0)  # [S]
+        summary = {
+            "train/episodes": jnp.sum(outs["episodes"], axis=0),
+            "train/return": jnp.sum(outs["return_sum"], axis=0) / jnp.maximum(jnp.sum(outs["episodes"], axis=0), 1),
+            "train/reward": jnp.sum(outs["reward_sum"], axis=0) / (scan_steps * num_envs),
+            "train/updates": updates,
+        }
+        for name, value in outs["update_sums"].items():
+            summary[name] = jnp.sum(value, axis=0) / jnp.maximum(updates, 1)
+        for name, value in outs["term_sums"].items():
+            summary[name] = jnp.sum(value, axis=0) / (scan_steps * num_envs)
+        return carry, summary
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate_seed(sc: SeedCarry, key):
+        key_reset, key_run = jax.random.split(key)
+        state = eval_env.reset(key_reset)
+        n = cfg.train.eval_episodes
+
+        def body(carry, key):
+            state, prev_mean, ret, alive = carry
+            is_first = state.info["steps"] == 0
+            plan = agent_lib.act(sc.agent, state.obs, prev_mean, is_first, key, model, cfg, discount, eval_mode=True)
+            state = eval_env.step(state, plan.action)
+            ret = ret + alive * state.reward
+            alive = alive * (1.0 - state.done.astype(jnp.float32))
+            return (state, plan.mean, ret, alive), None
+
+        init_carry = (state, jnp.zeros((n, horizon, action_dim)), jnp.zeros(n), jnp.ones(n))
+        (_, _, ret, _), _ = jax.lax.scan(body, init_carry, jax.random.split(key_run, env.episode_length))
+        return jnp.mean(ret)
+
+    def evaluate(carry: TrainCarry, key):
+        keys = jax.random.split(key, num_seeds)
+        return jax.vmap(evaluate_seed)(carry.seeds, keys)
+
+    return Trainer(
+        cfg=cfg, env=env, model=model, discount=discount, seed_steps=seed_steps,
+        updates_per_step=updates_per_step, pretrain_updates=pretrain_updates, scan_steps=scan_steps,
+        replay_rows=rows, init=init, chunk=jax.jit(chunk, donate_argnums=0), evaluate=jax.jit(evaluate),
+    )

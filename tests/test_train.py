@@ -1,0 +1,112 @@
+"""The training pipeline end to end on CPU: learning, tracing, seeds, run dir, Ctrl-C.
+
+One tiny TD-MPC2 job on cartpole-balance (2 seeds vmapped) is trained once per session
+and inspected by several tests.
+"""
+
+import json
+import os
+import signal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from gem_mjx import config, run
+
+TRAIN_ARGS = [
+    "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=2", "num_envs=4", "steps=4000",
+    "seed_steps=1000", "log_every=1000", "eval_every=4000", "eval_episodes=4", "capacity=20000",
+    "progress=false",
+]
+
+
+@pytest.fixture(scope="session")
+def trained(tmp_path_factory):
+    cfg = config.load(TRAIN_ARGS + [f"run_dir={tmp_path_factory.mktemp('runs') / 'balance'}"])
+    return run.train(cfg, echo=lambda *_: None)
+
+
+def random_policy_return(episodes=8):
+    env = envs.make("cartpole-balance")
+    batched = envs.wrap_for_training(env, episodes)
+
+    @jax.jit
+    def rollout(key):
+        def body(carry, key):
+            state, ret = carry
+            action = jax.random.uniform(key, (episodes, env.action_size), minval=-1, maxval=1)
+            state = batched.step(state, action)
+            return (state, ret + state.reward), None
+
+        state = batched.reset(jax.random.PRNGKey(1))
+        (_, ret), _ = jax.lax.scan(body, (state, jnp.zeros(episodes)), jax.random.split(key, env.episode_length))
+        return ret
+
+    return float(np.mean(np.asarray(rollout(jax.random.PRNGKey(2)))))
+
+
+def test_tiny_agent_beats_a_random_policy_on_cartpole_balance(trained):
+    random_return = random_policy_return()
+    # A random policy lets the pole fall within about a second and then collects only the
+    # small reward of a hanging pole; a policy that keeps it up for most of the 500 steps
+    # scores several hundred (the maximum is 1000). 4000 steps of the tiny model is enough
+    # for both seeds to at least double the random return and add 200 (measured: see the
+    # closing note of the issue that added this test).
+    eval_returns = [r["eval/return"] for r in _records(trained) if r.get("eval/return") is not None]
+    assert eval_returns, "no evaluation was logged"
+    final = [r["eval/return"] for r in _records(trained) if r["step"] == trained.steps]
+    assert len(final) == 2
+    for value in final:
+        assert value > max(2 * random_return, random_return + 200), (value, random_return)
+
+
+def _records(result):
+    return [json.loads(line) for line in (result.run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_run_dir_holds_resolved_config_and_metrics(trained):
+    cfg = config.load_file(trained.run_dir / "config.yaml")
+    assert cfg == config.load(TRAIN_ARGS + [f"run_dir={trained.run_dir}"])
+    records = _records(trained)
+    assert {r["seed"] for r in records} == {0, 1}
+    assert sorted({r["step"] for r in records}) == [1000, 2000, 3000, 4000]
+    for key in ("step", "seed", "wall_s", "train/return", "loss/consistency", "loss/value", "loss/pi", "train/updates"):
+        assert key in records[-1]
+    # Updates: none in the seed phase, seed_steps pretraining updates at its end, then N * utd per step.
+    by_step = {r["step"]: r for r in records if r["seed"] == 0}
+    assert by_step[1000]["train/updates"] == 1000  # the pretraining updates, at the step that crosses 1000
+    assert by_step[2000]["train/updates"] == 1000  # 250 scan steps x 4 envs x utd 1
+
+
+def test_chunk_is_compiled_once_across_calls(trained):
+    assert trained.trainer.chunk._cache_size() == 1
+
+
+def test_two_seeds_learn_different_parameters(trained):
+    params = trained.carry.seeds.agent.params
+    leaves = jax.tree.leaves(params)
+    assert all(leaf.shape[0] == 2 for leaf in leaves)
+    assert any(not np.allclose(np.asarray(leaf[0]), np.asarray(leaf[1])) for leaf in leaves)
+    assert np.isfinite(np.concatenate([np.asarray(leaf).ravel() for leaf in leaves])).all()
+
+
+def test_existing_run_dir_is_refused_before_any_work(trained):
+    before = (trained.run_dir / "metrics.jsonl").read_bytes()
+    cfg = config.load(TRAIN_ARGS + [f"run_dir={trained.run_dir}"])
+    with pytest.raises(config.ConfigError, match="already exists"):
+        run.train(cfg, echo=lambda *_: None)
+    assert (trained.run_dir / "metrics.jsonl").read_bytes() == before
+
+
+def test_sigint_stops_after_the_current_chunk_and_keeps_metrics(trained, tmp_path):
+    cfg = config.load(TRAIN_ARGS + [f"run_dir={tmp_path / 'interrupted'}"])
+    result = run.train(cfg, echo=lambda *_: None,
+                       on_chunk=lambda i: os.kill(os.getpid(), signal.SIGINT) if i == 0 else None)
+    assert result.stopped and result.steps == 1000
+    records = _records(result)
+    assert [r["step"] for r in records] == [1000, 1000]
+    assert all(r.get("eval/return") is not None for r in records)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
