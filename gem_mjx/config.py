@@ -534,6 +534,11 @@ def validate(cfg: Config) -> Config:
             f"planner.num_elites ({cfg.planner.num_elites}) must not exceed planner.num_samples"
             f" ({cfg.planner.num_samples})"
         )
+    if cfg.replay.capacity // cfg.env.num_envs < cfg.planner.horizon + 2:
+        raise ConfigError(
+            f"replay.capacity ({cfg.replay.capacity}) must give each of the {cfg.env.num_envs} envs at least"
+            f" horizon + 2 = {cfg.planner.horizon + 2} rows"
+        )
     if not 0 < cfg.planner.min_std <= cfg.planner.max_std:
         raise ConfigError(
             f"planner.min_std and planner.max_std must satisfy 0 < min_std <= max_std, got"

@@ -138,41 +138,54 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None) 
     start = time.perf_counter()
     last_eval, next_eval, stopped = None, cfg.train.eval_every, False
     bar = _Progress(chunks * steps_per_chunk, show_progress)
+    def evaluate():
+        nonlocal eval_key
+        eval_key, key = jax.random.split(eval_key)
+        return np.asarray(jax.device_get(trainer.evaluate(carry, key)))
+
+    def write(step, summary, eval_returns):
+        wall = time.perf_counter() - start
+        for seed in range(cfg.train.seeds):
+            record = {"step": step, "seed": cfg.train.seed + seed, "wall_s": round(wall, 3)}
+            for name, values in (summary or {}).items():
+                record[name] = _scalar(values[seed])
+            if summary is not None and summary["train/episodes"][seed] == 0:
+                record["train/return"] = None
+            if eval_returns is not None:
+                record["eval/return"] = _scalar(eval_returns[seed])
+            metrics_file.write(json.dumps(record) + "\n")
+        metrics_file.flush()
+        return wall
+
+    step = 0
     with _StopFlag() as stop, bar:
         for index in range(chunks):
             carry, summary = trainer.chunk(carry)
             summary = jax.device_get(summary)
             step = (index + 1) * steps_per_chunk
-            final = index == chunks - 1
             eval_returns = None
-            if step >= next_eval or final or stop.requested:
-                eval_key, key = jax.random.split(eval_key)
-                eval_returns = np.asarray(jax.device_get(trainer.evaluate(carry, key)))
+            if step >= next_eval or index == chunks - 1 or stop.requested:
+                eval_returns = evaluate()
                 last_eval = float(np.mean(eval_returns))
                 while next_eval <= step:
                     next_eval += cfg.train.eval_every
-            wall = time.perf_counter() - start
-            for seed in range(cfg.train.seeds):
-                record = {"step": step, "seed": cfg.train.seed + seed, "wall_s": round(wall, 3)}
-                for name, values in summary.items():
-                    record[name] = _scalar(values[seed])
-                if summary["train/episodes"][seed] == 0:
-                    record["train/return"] = None
-                if eval_returns is not None:
-                    record["eval/return"] = _scalar(eval_returns[seed])
-                metrics_file.write(json.dumps(record) + "\n")
-            metrics_file.flush()
+            wall = write(step, summary, eval_returns)
             bar.update(step, wall, last_eval)
             if on_chunk is not None:
                 on_chunk(index)
             if stop.requested:
                 stopped = True
+                if eval_returns is None:  # the stop came after this chunk was logged
+                    eval_returns = evaluate()
+                    last_eval = float(np.mean(eval_returns))
+                    write(step, None, eval_returns)
                 break
     metrics_file.close()
     seconds = time.perf_counter() - start
     if stopped:
         echo(f"stopped after {step} steps; metrics kept in {run_dir / 'metrics.jsonl'}")
-    echo(f"done: {step} steps per seed in {seconds:.0f} s; last eval return {last_eval:.1f}")
+    echo(f"done: {step} steps per seed in {seconds:.0f} s; last eval return "
+         + ("-" if last_eval is None else f"{last_eval:.1f}"))
     return TrainResult(run_dir=run_dir, steps=step, seconds=seconds, eval_return=last_eval, stopped=stopped,
                        trainer=trainer, carry=carry)
 
