@@ -109,3 +109,10 @@ def test_sigint_stops_after_the_current_chunk_and_keeps_metrics(trained, tmp_pat
     assert all(r.get("loss/value") is not None for r in records[:2])
     assert all(r.get("eval/return") is not None for r in records[2:])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_replay_that_cannot_fit_is_refused_with_its_size(tmp_path):
+    cfg = config.load(["preset=tiny", "capacity=1e12", f"run_dir={tmp_path / 'huge'}"])
+    with pytest.raises(config.ConfigError, match=r"replay of .* GiB does not fit .* lower replay.capacity"):
+        run.train(cfg, echo=lambda *_: None)
+    assert not (tmp_path / "huge").exists()
