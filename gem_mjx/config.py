@@ -78,6 +78,8 @@ class PlannerConfig:
     min_std: float = 0.05
     max_std: float = 2.0
     temperature: float = 0.5
+    # Unroll the MPPI iteration loop instead of a lax.scan (the horizon loop is always unrolled).
+    unroll_iterations: bool = False
 
 
 @dataclasses.dataclass(frozen=True)

@@ -132,7 +132,7 @@ def plan(
         jnp.full(cfg.num_elites, 1.0 / cfg.num_elites),
     )
     (mean, std, elite_actions, elite_value, score), _ = jax.lax.scan(
-        iteration, init, jax.random.split(key_iter, iterations)
+        iteration, init, jax.random.split(key_iter, iterations), unroll=iterations if cfg.unroll_iterations else 1
     )
     chosen = gm.gumbel_argmax(key_select, jnp.log(score))
     action = elite_actions[0, chosen]

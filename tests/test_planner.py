@@ -94,3 +94,13 @@ def test_plan_is_random_only_through_its_key():
     c = run(quadratic_model(), jax.random.PRNGKey(4), eval_mode=False)
     np.testing.assert_array_equal(np.asarray(a.action), np.asarray(b.action))
     assert not np.allclose(np.asarray(a.action), np.asarray(c.action))
+
+
+def test_unrolled_iterations_plan_the_same():
+    import dataclasses
+
+    scanned = run(quadratic_model(), jax.random.PRNGKey(5), eval_mode=False)
+    unrolled = run(quadratic_model(), jax.random.PRNGKey(5), cfg=dataclasses.replace(CFG, unroll_iterations=True),
+                   eval_mode=False)
+    np.testing.assert_allclose(np.asarray(scanned.mean), np.asarray(unrolled.mean), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(scanned.action), np.asarray(unrolled.action), atol=1e-5)
