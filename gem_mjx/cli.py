@@ -37,8 +37,9 @@ def _cmd_algos(args) -> int:
     if not names:
         print("no algorithm variant is implemented in this version of gem-mjx yet")
         return 0
+    width = max(len(n) for n in names)
     for name in names:
-        print(name)
+        print(f"{name:<{width}}  {config_lib.algo_description(name)}")
     return 0
 
 

@@ -198,6 +198,14 @@ def algo_config_names() -> list[str]:
     return sorted(p.stem for p in config_dir().glob("*.yaml") if p.stem != "defaults")
 
 
+def algo_description(name: str) -> str:
+    """The first comment line of ``configs/<name>.yaml`` (its one-line description)."""
+    for line in (config_dir() / f"{name}.yaml").read_text().splitlines():
+        if line.startswith("#"):
+            return line.lstrip("# ").strip()
+    return ""
+
+
 def config_files() -> list[Path]:
     """Every YAML file shipped in ``configs/``."""
     return sorted(config_dir().rglob("*.yaml"))

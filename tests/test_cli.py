@@ -23,6 +23,12 @@ def test_tasks_lists_every_registered_task(capsys):
     assert listed == envs.names()
 
 
+def test_algos_lists_each_variant_with_its_description(capsys):
+    code, out, _ = run_cli(capsys, "algos")
+    assert code == 0
+    assert out.splitlines()[0].split()[0] == "tdmpc2" and "max-entropy policy" in out
+
+
 def test_unknown_task_fails_with_one_line_listing_valid_tasks(capsys):
     for argv in (("train", "task=nope"), ("config", "task=nope"), ("bench", "env", "task=nope")):
         code, out, err = run_cli(capsys, *argv)
