@@ -171,6 +171,13 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None) 
                     next_eval += cfg.train.eval_every
             wall = write(step, summary, eval_returns)
             bar.update(step, wall, last_eval)
+            if index == 0:
+                first_chunk_done = time.perf_counter()
+            elif index == 1 and chunks > 2:
+                # The first chunk includes compilation: estimate from the second one.
+                per_chunk = time.perf_counter() - first_chunk_done
+                echo(f"steady state: {steps_per_chunk / per_chunk:,.0f} steps/s per seed; estimated total"
+                     f" {(wall + per_chunk * (chunks - 2)) / 3600:.2f} h (evaluations add to it)")
             if on_chunk is not None:
                 on_chunk(index)
             if stop.requested:
