@@ -112,3 +112,26 @@ def policy_loss(model: Model, params, zs, mask, scale, key, cfg: Config):
         "value/q": masked_mean(q, valid),
     }
     return loss, (new_scale, metrics)
+
+
+# ----------------------------------------------------------------------------- PO-MPC / GEM-MPC
+
+
+def regularized_td_target(reward, terminated, q_next, log_pi_next, log_reg_next, discount: float, lam: float):
+    """Soft Bellman target of the KL-regularized Q (eq:pompc_regQ_update).
+
+    ``r + discount * (1 - terminated) * (Q(z', a') - lam * (log pi_s(a'|z') - log pi_reg(a'|z')))``
+    with ``a' ~ pi_s(.|z')``; all arguments are float[...] of the same shape.
+    """
+    soft_value = q_next - lam * (log_pi_next - log_reg_next)
+    return reward + discount * (1.0 - terminated.astype(jnp.float32)) * soft_value
+
+
+def forward_kl_to_plan(plan_mean, plan_std, mean, log_std):
+    """KL(pi_P || pi) of diagonal Gaussians (eq:fkl_loss, pi_reg): covers the planner's support."""
+    return gm.gaussian_kl(plan_mean, jnp.log(plan_std), mean, log_std)
+
+
+def reverse_kl_to_plan(plan_mean, plan_std, mean, log_std):
+    """KL(pi || pi_P) of diagonal Gaussians (eq:rkl_loss, pi_bc): concentrates on the planner's mode."""
+    return gm.gaussian_kl(mean, log_std, plan_mean, jnp.log(plan_std))
