@@ -100,11 +100,16 @@ def update(state: AgentState, batch: Batch, key, model: Model, cfg: Config, disc
 
 
 def latent_model(model: Model, params) -> LatentModel:
+    def terminal_value(z, key):
+        # eq:mppi_evaluation: Q at an action of the sampling policy, mean of 2 random heads.
+        key_pi, key_q = jax.random.split(key)
+        return model.q_value(params, z, model.sample_policy(params, z, key_pi).action, key_q, "avg")
+
     return LatentModel(
         next=lambda z, a: model.next(params, z, a),
         reward=lambda z, a: model.reward(params, z, a),
         policy=lambda z, key: model.sample_policy(params, z, key).action,
-        terminal_value=lambda z, a, key: model.q_value(params, z, a, key, "avg"),
+        terminal_value=terminal_value,
     )
 
 

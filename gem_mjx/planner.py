@@ -32,7 +32,7 @@ class LatentModel:
     next: Callable  # (z, a) -> z
     reward: Callable  # (z, a) -> float[B]
     policy: Callable  # (z, key) -> a
-    terminal_value: Callable  # (z, a, key) -> float[B]
+    terminal_value: Callable  # (z, key) -> float[B], the bootstrap at the horizon (draws its own actions)
 
 
 @struct.dataclass
@@ -65,9 +65,7 @@ def estimate_value(model: LatentModel, z, actions, discount: float, key):
         ret = ret + weight * model.reward(z, actions[t])
         z = model.next(z, actions[t])
         weight = weight * discount
-    key_pi, key_q = jax.random.split(key)
-    terminal_action = model.policy(z, key_pi)
-    return ret + weight * model.terminal_value(z, terminal_action, key_q)
+    return ret + weight * model.terminal_value(z, key)
 
 
 def policy_rollout(model: LatentModel, z, horizon: int, key):
@@ -139,3 +137,84 @@ def plan(
     if not eval_mode:
         action = action + std[0] * jax.random.normal(key_noise, action.shape)
     return PlanResult(action=jnp.clip(action, -1.0, 1.0), mean=mean, std=std, value=elite_value[chosen])
+
+
+# ----------------------------------------------------------------------------- GEM-MPC
+
+
+@dataclasses.dataclass(frozen=True)
+class BranchedLatentModel:
+    """A latent model whose sampling policy depends on the branch (0: pi_s, 1: pi_bc).
+
+    ``policy(z, key, branch)`` takes ``branch`` as an int32 scalar so that both branches run
+    as one ``vmap`` (each branch gathers its own policy parameters).
+    """
+
+    next: Callable  # (z, a) -> z
+    reward: Callable  # (z, a) -> float[B]
+    policy: Callable  # (z, key, branch) -> a
+    terminal_value: Callable  # (z, key) -> float[B]: eq:alg_evaluation's bootstrap
+
+
+@struct.dataclass
+class DecentralizedPlanResult:
+    """The selected branch's plan and what both branches found."""
+
+    action: jax.Array  # float[A] executed action (from the selected branch)
+    mean: jax.Array  # float[H, A] selected branch's final mean (stored: first action)
+    std: jax.Array  # float[H, A] selected branch's final std
+    value: jax.Array  # float[] eq:alg_evaluation value of the selected final mean
+    selected: jax.Array  # int32[] 0: pi_s branch, 1: pi_bc branch
+    branch_values: jax.Array  # float[2] eq:alg_evaluation value of each branch's final mean
+    branch_means: jax.Array  # float[2, H, A] each branch's final mean (its next warm start)
+
+
+def plan_decentralized(
+    model: BranchedLatentModel,
+    z0,
+    init_means,
+    key,
+    cfg: PlannerConfig,
+    action_dim: int,
+    discount: float,
+    n_bias: int,
+    elites_per_branch: int,
+    eval_mode: bool = False,
+    iterations: int | None = None,
+) -> DecentralizedPlanResult:
+    """Decentralized MPPI: two independent branches, one batched computation.
+
+    Each branch gets ``num_samples // 2`` candidates, ``n_bias`` of them from its own policy,
+    keeps ``elites_per_branch`` elites and refits its own (mean, std) from its own warm start
+    ``init_means[branch]``. Both final means are then scored with ``estimate_value`` (the
+    model's ``terminal_value`` is eq:alg_evaluation's bootstrap) and the better one acts.
+    """
+    branch_cfg = dataclasses.replace(cfg, num_samples=cfg.num_samples // 2, num_elites=elites_per_branch,
+                                     num_pi_trajs=n_bias)
+    key_branches, key_score = jax.random.split(key)
+
+    def branch_plan(branch, init_mean, key):
+        lm = LatentModel(
+            next=model.next,
+            reward=model.reward,
+            policy=lambda z, k: model.policy(z, k, branch),
+            terminal_value=model.terminal_value,
+        )
+        return plan(lm, z0, init_mean, key, branch_cfg, action_dim, discount, eval_mode, iterations=iterations)
+
+    results = jax.vmap(branch_plan)(jnp.arange(2, dtype=jnp.int32), init_means, jax.random.split(key_branches, 2))
+    # Score both final mean sequences, [H, 2, A], from the same z0 with the same key.
+    z = jnp.broadcast_to(z0, (2,) + z0.shape)
+    scoring = LatentModel(next=model.next, reward=model.reward, policy=None, terminal_value=model.terminal_value)
+    branch_values = estimate_value(scoring, z, jnp.swapaxes(results.mean, 0, 1), discount, key_score)
+    selected = jnp.argmax(branch_values).astype(jnp.int32)
+    pick = lambda x: x[selected]  # noqa: E731
+    return DecentralizedPlanResult(
+        action=pick(results.action),
+        mean=pick(results.mean),
+        std=pick(results.std),
+        value=pick(branch_values),
+        selected=selected,
+        branch_values=branch_values,
+        branch_means=results.mean,
+    )

@@ -1,6 +1,7 @@
 """MPPI on toy latent models with known optima."""
 
 import jax
+import pytest
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,7 +24,7 @@ def quadratic_model(policy_action=None):
         next=lambda z, a: z,
         reward=lambda z, a: -jnp.sum((a - TARGET) ** 2, axis=-1),
         policy=policy,
-        terminal_value=lambda z, a, key: jnp.zeros(z.shape[0]),
+        terminal_value=lambda z, key: jnp.zeros(z.shape[0]),
     )
 
 
@@ -65,7 +66,7 @@ def test_estimate_value_against_direct_sum():
         next=lambda z, a: z + a.sum(-1, keepdims=True),
         reward=lambda z, a: z[:, 0] * a[:, 0],
         policy=lambda z, key: jnp.ones((z.shape[0], A)),
-        terminal_value=lambda z, a, key: 2.0 * z[:, 0],
+        terminal_value=lambda z, key: 2.0 * z[:, 0],
     )
     rng = np.random.default_rng(0)
     z = rng.normal(size=(5, 1))
@@ -104,3 +105,58 @@ def test_unrolled_iterations_plan_the_same():
                    eval_mode=False)
     np.testing.assert_allclose(np.asarray(scanned.mean), np.asarray(unrolled.mean), atol=1e-5)
     np.testing.assert_allclose(np.asarray(scanned.action), np.asarray(unrolled.action), atol=1e-5)
+
+
+def branched_quadratic(good_branch):
+    """Branch ``good_branch``'s policy proposes TARGET; the other proposes the opposite corner."""
+
+    def policy(z, key, branch):
+        good = jnp.broadcast_to(TARGET, (z.shape[0], A))
+        bad = jnp.broadcast_to(-jnp.sign(TARGET), (z.shape[0], A))
+        return jnp.where(branch == good_branch, good, bad)
+
+    from gem_mjx.planner import BranchedLatentModel
+
+    return BranchedLatentModel(
+        next=lambda z, a: z,
+        reward=lambda z, a: -jnp.sum((a - TARGET) ** 2, axis=-1),
+        policy=policy,
+        terminal_value=lambda z, key: jnp.zeros(z.shape[0]),
+    )
+
+
+def run_decentralized(model, key, iterations=1, init_means=None, num_samples=64):
+    import dataclasses
+
+    from gem_mjx.planner import plan_decentralized
+
+    cfg = dataclasses.replace(CFG, num_samples=num_samples)
+    init_means = jnp.zeros((2, H, A)) if init_means is None else init_means
+    return jax.jit(lambda k: plan_decentralized(model, jnp.zeros(4), init_means, k, cfg, A, 0.9, n_bias=4,
+                                                elites_per_branch=8, eval_mode=True, iterations=iterations))(key)
+
+
+@pytest.mark.parametrize("good_branch", [0, 1])
+def test_decentralized_planner_selects_the_better_branch_and_returns_its_plan(good_branch):
+    result = run_decentralized(branched_quadratic(good_branch), jax.random.PRNGKey(0))
+    assert int(result.selected) == good_branch
+    values = np.asarray(result.branch_values)
+    # eq:alg_evaluation of each final mean, computed directly (terminal value 0 here).
+    means = np.asarray(result.branch_means)
+    direct = [-(0.9 ** np.arange(H) * ((means[b] - np.asarray(TARGET)) ** 2).sum(-1)).sum() for b in range(2)]
+    np.testing.assert_allclose(values, direct, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(result.mean), means[good_branch])
+    assert float(result.value) == pytest.approx(values[good_branch])
+    assert result.mean.shape == (H, A) and result.std.shape == (H, A) and result.action.shape == (A,)
+
+
+def test_branches_keep_independent_warm_starts():
+    # Each branch refits only from its own warm start and its own policy's proposals: the
+    # branch with the exact policy lands on TARGET, the other (bad policy, other warm start)
+    # ends elsewhere.
+    init = jnp.stack([jnp.broadcast_to(TARGET, (H, A)), -jnp.ones((H, A))])
+    model = branched_quadratic(good_branch=1)  # branch 1's policy is good, branch 0's is bad
+    result = run_decentralized(model, jax.random.PRNGKey(1), init_means=init)
+    means = np.asarray(result.branch_means)
+    assert np.abs(means[1] - np.asarray(TARGET)).max() < 0.2  # its policy proposals are exact
+    assert not np.allclose(means[0], means[1], atol=1e-3)
