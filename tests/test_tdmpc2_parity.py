@@ -159,10 +159,9 @@ def test_q_avg_and_min_use_two_distinct_heads():
     a = jnp.zeros((1, 2))
     heads = np.asarray(gm.two_hot_inv(model.q_logits(params, z, a), cfg.model.num_bins, cfg.model.vmin, cfg.model.vmax))[:, 0]
     pairs = [(i, j) for i in range(5) for j in range(5) if i < j]
+    q_both = jax.jit(lambda k: (model.q_value(params, z, a, k, "avg"), model.q_value(params, z, a, k, "min")))
     for seed in range(10):
-        key = jax.random.PRNGKey(seed)
-        avg = float(model.q_value(params, z, a, key, "avg")[0])
-        low = float(model.q_value(params, z, a, key, "min")[0])
+        avg, low = (float(v[0]) for v in q_both(jax.random.PRNGKey(seed)))
         match = [(i, j) for i, j in pairs if abs((heads[i] + heads[j]) / 2 - avg) < 1e-5 and abs(min(heads[i], heads[j]) - low) < 1e-5]
         assert match, (avg, low, heads)
 
@@ -183,10 +182,11 @@ def test_world_model_loss_weights_steps_by_rho_t_and_ignores_masked_steps():
     params = model.init(jax.random.PRNGKey(0))
     h = cfg.planner.horizon
     full = _batch(cfg, jnp.ones((h, 8)))
-    _, (_, m_full) = losses.world_model_loss(model, params, params["qs"], full, jax.random.PRNGKey(4), cfg, 0.99)
+    wm_loss = jax.jit(lambda p, b: losses.world_model_loss(model, p, p["qs"], b, jax.random.PRNGKey(4), cfg, 0.99))
+    _, (_, m_full) = wm_loss(params, full)
     # Masking step 2 of every sample removes exactly its rho^2-weighted consistency term.
     masked = full.replace(mask=full.mask.at[2].set(0.0))
-    _, (zs, m_masked) = losses.world_model_loss(model, params, params["qs"], masked, jax.random.PRNGKey(4), cfg, 0.99)
+    _, (zs, m_masked) = wm_loss(params, masked)
     next_z = model.encode(params, full.obs[1:])
     z = model.encode(params, full.obs[0])
     terms = []
@@ -212,7 +212,8 @@ def test_policy_loss_is_entropy_regularized_scaled_q_and_leaves_q_untouched():
     params = model.init(jax.random.PRNGKey(0))
     zs = jax.random.uniform(jax.random.PRNGKey(1), (cfg.planner.horizon + 1, 8, cfg.model.latent_dim))
     mask = jnp.ones((cfg.planner.horizon, 8))
-    grads = jax.grad(lambda p: losses.policy_loss(model, p, zs, mask, jnp.float32(1.0), jax.random.PRNGKey(2), cfg)[0])(params)
+    grads = jax.jit(jax.grad(
+        lambda p: losses.policy_loss(model, p, zs, mask, jnp.float32(1.0), jax.random.PRNGKey(2), cfg)[0]))(params)
     for name in ("encoder", "dynamics", "reward_head", "qs"):
         assert all(float(jnp.abs(g).max()) == 0.0 for g in jax.tree.leaves(grads[name])), name
     assert any(float(jnp.abs(g).max()) > 0 for g in jax.tree.leaves(grads["pi_head"]))
@@ -227,7 +228,7 @@ def test_polyak_target_update_with_tau():
     cfg, model = _tiny()
     state = agent.init_agent(jax.random.PRNGKey(0), model, cfg)
     batch = _batch(cfg, jnp.ones((cfg.planner.horizon, 8)))
-    new, metrics = agent.update(state, batch, jax.random.PRNGKey(1), model, cfg, 0.99)
+    new, metrics = jax.jit(lambda s, b: agent.update(s, b, jax.random.PRNGKey(1), model, cfg, 0.99))(state, batch)
     tau = cfg.optim.tau
     for t_old, t_new, p_new in zip(jax.tree.leaves(state.target_qs), jax.tree.leaves(new.target_qs),
                                    jax.tree.leaves(new.params["qs"])):
