@@ -1,6 +1,5 @@
 """Each math function against a direct float64 numpy reference on random inputs."""
 
-import math
 
 import jax
 import jax.numpy as jnp

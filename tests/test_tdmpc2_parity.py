@@ -1,6 +1,5 @@
 """One test per item of DESIGN.md's TD-MPC2 hyperparameter list."""
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp
