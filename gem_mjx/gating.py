@@ -44,6 +44,13 @@ def gated_mean(loss, passed, mask=None):
     return jnp.sum(loss * weight) / jnp.maximum(jnp.sum(weight), 1.0)
 
 
+def gate_counts(passed, mask):
+    """(targets that passed, valid targets), float[] each: summed over updates, their ratio is
+    the gate rate of a log interval, weighted by targets (undefined while there are none)."""
+    mask = mask.astype(jnp.float32)
+    return jnp.sum(passed.astype(jnp.float32) * mask), jnp.sum(mask)
+
+
 def gate_rate(passed, mask=None):
     """Fraction of valid targets that passed: float[] in [0, 1]."""
     passed = passed.astype(jnp.float32)

@@ -218,6 +218,13 @@ def _gate_passes(model: Model, frozen, z, planner_action, mean, log_std, num: in
     return gating.gate(q[1:], q[0], lam)
 
 
+def _gate_metrics(role: str, passed, targets) -> dict:
+    """Counts, not a rate: an update whose batch holds no real plan (right after the seed
+    phase) has no rate, and the train loop's log interval divides the sums."""
+    passed_count, target_count = gating.gate_counts(passed, targets)
+    return {f"gate_count/{role}_passed": passed_count, f"gate_count/{role}_targets": target_count}
+
+
 def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, cfg: Config):
     """Policy losses of the PO-MPC / GEM-MPC / BMPC variants on the (detached) rollout latents.
 
@@ -229,7 +236,7 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
       eq:bc_gating (raw Q_bc, N_bc samples of pi_bc, lambda = 1 / planner temperature).
 
     Each term is a rho^t-weighted mean over steps of a mean over the targets that are valid
-    (inside the episode) and passed their gate: a failing target contributes zero loss and
+    (inside the episode, and a real plan: ``batch.planned``) and passed their gate: a failing target contributes zero loss and
     does not dilute the mean.
 
     Returns:
@@ -244,6 +251,8 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
     means, log_stds = model.policy_dists(params, zs)  # [P, H+1, B, A]
     plan_mu, plan_log_std = plan_to_presquash(batch.plan_mean, batch.plan_std, c.log_std_min, c.log_std_max)
     plan_sigma = jnp.exp(plan_log_std)
+    # Only real plans are distilled: seed-phase random actions have no planning distribution.
+    targets = batch.mask * batch.planned
     keys = iter(jax.random.split(key, 8))
     loss, metrics, new_scale = 0.0, {}, scale
 
@@ -261,14 +270,14 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
                                   g.n_reg, "s", a.kl_coef, next(keys), new_scale)
         else:
             passed = jnp.ones(fkl.shape, bool)
-        loss_reg = _rho_mean(fkl, passed * batch.mask, o.rho)
+        loss_reg = _rho_mean(fkl, passed * targets, o.rho)
         loss = loss + loss_s + a.reg_coef * loss_reg
         metrics.update({
             "loss/pi": loss_s,
             "loss/pi_reg": loss_reg,
             "kl/pi_s_reg": masked_mean(kl, valid),
-            "kl/reg_plan": masked_mean(fkl, batch.mask),
-            "gate/reg_rate": gating.gate_rate(passed, batch.mask),
+            "kl/reg_plan": masked_mean(fkl, targets),
+            **_gate_metrics("reg", passed, targets),
             "pi/scale": new_scale,
             "pi/log_std": jnp.mean(log_stds[i]),
             "pi_reg/log_std": jnp.mean(log_stds[j]),
@@ -290,12 +299,12 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
                                   bc_gate_lambda(cfg), next(keys))
         else:
             passed = jnp.ones(kl_bc.shape, bool)
-        loss_bc = _rho_mean(per_step, passed * batch.mask, o.rho)
+        loss_bc = _rho_mean(per_step, passed * targets, o.rho)
         loss = loss + a.bc_coef * loss_bc
         metrics.update({
             "loss/pi_bc": loss_bc,
-            "kl/bc_plan": masked_mean(kl_bc, batch.mask),
-            "gate/bc_rate": gating.gate_rate(passed, batch.mask),
+            "kl/bc_plan": masked_mean(kl_bc, targets),
+            **_gate_metrics("bc", passed, targets),
             "pi_bc/log_std": jnp.mean(log_stds[k]),
         })
     metrics["loss/policies"] = loss

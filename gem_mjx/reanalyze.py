@@ -5,7 +5,8 @@ sub-trajectories of the sampled batch are re-planned with the current networks a
 their H states (from a cold start, as BMPC does), and the new first-action (mean, std)
 replaces the stored planning target, both in the replay buffer (so later samples see it)
 and in the batch of this update. States whose transition leaves the episode (``mask == 0``)
-keep their stored target.
+keep their stored target. A re-planned row counts as planned from then on, seed-phase rows
+included.
 """
 
 from __future__ import annotations
@@ -32,14 +33,18 @@ def reanalyze(state: AgentState, replay: ReplayState, batch: Batch, key, model: 
     new_mean = plan.mean[:, 0].reshape(horizon, k, action_dim)
     new_std = plan.std[:, 0].reshape(horizon, k, action_dim)
 
-    valid = batch.mask[:, :k, None] > 0  # [H, k, 1]
-    # Transition t of a sub-trajectory is stored in the row after its obs[t].
+    valid = batch.mask[:, :k] > 0  # [H, k]
+    # Transition t of a sub-trajectory is stored in the row after its obs[t]; states that leave
+    # the episode are pointed past the buffer and dropped, so they never overwrite a row that
+    # another sub-trajectory of the slice re-planned.
     rows = (batch.start[None, :k] + jnp.arange(horizon)[:, None] + 1) % replay.rows  # [H, k]
+    rows = jnp.where(valid, rows, replay.rows)
     envs = jnp.broadcast_to(batch.env[None, :k], rows.shape)
-    mean = jnp.where(valid, new_mean, replay.plan_mean[envs, rows])
-    std = jnp.where(valid, new_std, replay.plan_std[envs, rows])
-    replay = replay.replace(plan_mean=replay.plan_mean.at[envs, rows].set(mean),
-                            plan_std=replay.plan_std.at[envs, rows].set(std))
-    batch = batch.replace(plan_mean=batch.plan_mean.at[:, :k].set(jnp.where(valid, new_mean, batch.plan_mean[:, :k])),
-                          plan_std=batch.plan_std.at[:, :k].set(jnp.where(valid, new_std, batch.plan_std[:, :k])))
+    replay = replay.replace(plan_mean=replay.plan_mean.at[envs, rows].set(new_mean, mode="drop"),
+                            plan_std=replay.plan_std.at[envs, rows].set(new_std, mode="drop"),
+                            planned=replay.planned.at[envs, rows].set(True, mode="drop"))
+    keep = lambda new, old: jnp.where(valid[..., None], new, old)  # noqa: E731
+    batch = batch.replace(plan_mean=batch.plan_mean.at[:, :k].set(keep(new_mean, batch.plan_mean[:, :k])),
+                          plan_std=batch.plan_std.at[:, :k].set(keep(new_std, batch.plan_std[:, :k])),
+                          planned=batch.planned.at[:, :k].set(valid | batch.planned[:, :k]))
     return replay, batch

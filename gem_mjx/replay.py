@@ -4,7 +4,8 @@ Layout (one seed; the seed axis, if any, is added by ``vmap``): every field is
 ``[num_envs, rows, ...]``. Each row holds one observation, stored once, together with the
 transition that led to it: the action taken in the previous row's observation, its reward,
 whether the episode terminated or was truncated on arriving here, and the planner's
-first-action (mean, std) for that action. A row with ``first=True`` starts an episode (its
+first-action (mean, std) for that action, with ``planned`` false where no planner chose it
+(the seed phase's random actions: there is no planning distribution to distill). A row with ``first=True`` starts an episode (its
 action fields are zeros). An agent step writes one row per env, and one more where the
 episode ended: the observation it reached (``final_obs``) and the next episode's first.
 
@@ -30,6 +31,7 @@ class ReplayState:
     first: jax.Array  # bool[N, R]
     plan_mean: jax.Array  # float32[N, R, A]
     plan_std: jax.Array  # float32[N, R, A]
+    planned: jax.Array  # bool[N, R] the action came from the planner
     written: jax.Array  # int32[N] rows written so far (absolute, not modulo R)
 
     @property
@@ -47,6 +49,7 @@ class Batch:
     terminated: jax.Array  # bool[H, B]
     plan_mean: jax.Array  # float32[H, B, A]
     plan_std: jax.Array  # float32[H, B, A]
+    planned: jax.Array  # bool[H, B] transition t's (plan_mean, plan_std) is a real plan
     mask: jax.Array  # float32[H, B]
     env: jax.Array  # int32[B] env stream of each sub-trajectory
     start: jax.Array  # int32[B] its first row (of obs[0]) in that stream, modulo rows
@@ -59,7 +62,7 @@ def rows_per_env(capacity: int, num_envs: int) -> int:
 
 def replay_bytes(capacity: int, num_envs: int, obs_dim: int, action_dim: int) -> int:
     rows = rows_per_env(capacity, num_envs) * num_envs
-    per_row = 4 * (obs_dim + 3 * action_dim + 1) + 3  # float32 fields + three bool flags
+    per_row = 4 * (obs_dim + 3 * action_dim + 1) + 4  # float32 fields + four bool flags
     return rows * per_row + 4 * num_envs
 
 
@@ -75,6 +78,7 @@ def init_replay(num_envs: int, rows: int, obs_dim: int, action_dim: int) -> Repl
         first=flag(),
         plan_mean=f32(num_envs, rows, action_dim),
         plan_std=f32(num_envs, rows, action_dim),
+        planned=flag(),
         written=jnp.zeros(num_envs, jnp.int32),
     )
 
@@ -89,7 +93,7 @@ def _episode_start_row(obs, action_dim: int) -> dict:
     zeros_a = jnp.zeros((n, action_dim))
     no = jnp.zeros(n, bool)
     return {"obs": obs, "action": zeros_a, "reward": jnp.zeros(n), "terminated": no, "truncated": no,
-            "first": jnp.ones(n, bool), "plan_mean": zeros_a, "plan_std": zeros_a}
+            "first": jnp.ones(n, bool), "plan_mean": zeros_a, "plan_std": zeros_a, "planned": no}
 
 
 def add_first(state: ReplayState, obs) -> ReplayState:
@@ -99,13 +103,13 @@ def add_first(state: ReplayState, obs) -> ReplayState:
 
 
 def add_step(state: ReplayState, *, reached_obs, action, reward, terminated, truncated, plan_mean, plan_std,
-             done, next_obs) -> ReplayState:
+             planned, done, next_obs) -> ReplayState:
     """Append one agent step of all envs.
 
     Args:
         reached_obs: float[N, obs] observation the step reached (``info["final_obs"]``).
         action, plan_mean, plan_std: float[N, A]; reward float[N]; terminated, truncated,
-            done: bool[N].
+            done: bool[N]; planned: bool[] or bool[N], whether the planner chose ``action``.
         next_obs: float[N, obs] observation the envs continue from (the reset one where done).
     """
     n, a = action.shape
@@ -115,6 +119,7 @@ def add_step(state: ReplayState, *, reached_obs, action, reward, terminated, tru
     step_row = {
         "obs": reached_obs, "action": action, "reward": reward, "terminated": terminated, "truncated": truncated,
         "first": jnp.zeros(n, bool), "plan_mean": plan_mean, "plan_std": plan_std,
+        "planned": jnp.broadcast_to(planned, (n,)),
     }
     # Where not done, the reset row lands on the step row's slot and is overwritten next.
     state = _write(state, reset_slot, reset_row)
@@ -146,6 +151,7 @@ def sample(state: ReplayState, key, batch_size: int, horizon: int) -> Batch:
         terminated=take(state.terminated)[1:],
         plan_mean=take(state.plan_mean)[1:],
         plan_std=take(state.plan_std)[1:],
+        planned=take(state.planned)[1:],
         mask=inside,
         env=env,
         start=index[0],

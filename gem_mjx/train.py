@@ -158,7 +158,7 @@ def make_train(cfg: Config, env) -> Trainer:
         replay = replay_lib.add_step(
             sc.replay, reached_obs=info["final_obs"], action=plan.action, reward=env_state.reward,
             terminated=info["terminated"], truncated=info["truncated"], plan_mean=plan.mean[:, 0],
-            plan_std=plan.std[:, 0], done=env_state.done, next_obs=env_state.obs,
+            plan_std=plan.std[:, 0], planned=planning, done=env_state.done, next_obs=env_state.obs,
         )
         n_updates = updates_at(step)
         agent_state, replay, update_sums = run_updates(sc.agent, replay, n_updates, updates_done, key_update)
@@ -197,8 +197,14 @@ def make_train(cfg: Config, env) -> Trainer:
             "train/reward": jnp.sum(outs["reward_sum"], axis=0) / (scan_steps * num_envs),
             "train/updates": updates,
         }
-        for name, value in outs["update_sums"].items():
-            summary[name] = jnp.sum(value, axis=0) / jnp.maximum(updates, 1)
+        sums = {name: jnp.sum(value, axis=0) for name, value in outs["update_sums"].items()}
+        for name, value in sums.items():
+            if not name.startswith("gate_count/"):
+                summary[name] = value / jnp.maximum(updates, 1)
+        for role in ("bc", "reg"):
+            if f"gate_count/{role}_targets" in sums:
+                passed, targets = sums[f"gate_count/{role}_passed"], sums[f"gate_count/{role}_targets"]
+                summary[f"gate/{role}_rate"] = jnp.where(targets > 0, passed / jnp.maximum(targets, 1), jnp.nan)
         for name, value in outs["term_sums"].items():
             summary[name] = jnp.sum(value, axis=0) / (scan_steps * num_envs)
         planned = jnp.sum(outs["planned"], axis=0)

@@ -208,6 +208,7 @@ def test_ungated_distillation_losses_match_the_closed_form_kls(gem):
         obs=jnp.zeros((H + 1, B, OBS)), action=jnp.zeros((H, B, A)), reward=jnp.zeros((H, B)),
         terminated=jnp.zeros((H, B), bool), plan_mean=jnp.asarray(RNG.uniform(-0.9, 0.9, size=(H, B, A)), jnp.float32),
         plan_std=jnp.asarray(RNG.uniform(0.05, 1.0, size=(H, B, A)), jnp.float32), mask=mask,
+        planned=jnp.asarray(RNG.uniform(size=(H, B)) < 0.8).at[:, 0].set(True),  # seed-phase rows: not plans
         env=jnp.zeros(B, jnp.int32), start=jnp.zeros(B, jnp.int32))
     _, (_, metrics) = losses.sampling_policy_losses(model, params, zs, batch, 1.0, jax.random.PRNGKey(0), cfg_no_gate)
 
@@ -216,14 +217,15 @@ def test_ungated_distillation_losses_match_the_closed_form_kls(gem):
 
     pm = np.clip(np.asarray(batch.plan_mean, np.float64), -0.999, 0.999)
     p_mu, p_ls = np.arctanh(pm), np.log(np.asarray(batch.plan_std, np.float64) / (1 - pm**2))
-    w = np.asarray(mask, np.float64)
+    w = np.asarray(mask, np.float64) * np.asarray(batch.planned, np.float64)
     rho = cfg.optim.rho ** np.arange(H)
     for role, key, forward in (("reg", "loss/pi_reg", True), ("bc", "loss/pi_bc", False)):
         mean, log_std = (np.asarray(x, np.float64)[:H] for x in model.policy_dist(params, zs, model.policy_index(role)))
         d = kl(p_mu, p_ls, mean, log_std) if forward else kl(mean, log_std, p_mu, p_ls)
         want = np.mean(rho * (d * w).sum(1) / w.sum(1))
         assert float(metrics[key]) == pytest.approx(want, rel=1e-4), role
-    assert float(metrics["gate/bc_rate"]) == 1.0 and float(metrics["gate/reg_rate"]) == 1.0
+    for role in ("bc", "reg"):  # ungated: every real plan inside its episode is distilled
+        assert float(metrics[f"gate_count/{role}_passed"]) == float(metrics[f"gate_count/{role}_targets"]) == w.sum()
 
 
 # ----------------------------------------------------------------------------- lazy reanalyze
@@ -256,7 +258,7 @@ def test_reanalyze_replans_the_slice_and_writes_it_back_where_the_episode_contin
         else:
             np.testing.assert_allclose(np.asarray(new_batch.plan_mean[t, b]), 0.25)
     for t, b, env, row in targets:
-        if float(batch.mask[t, b]) > 0 and written[env, row] == 1:  # rows two samples share: either one wins
+        if float(batch.mask[t, b]) > 0 and written[env, row] == 1:  # rows two valid samples share: either wins
             np.testing.assert_allclose(np.asarray(new_buf.plan_mean[env, row]), want_mean[t, b], atol=1e-5)
     written = written > 0
     # Nothing else in the buffer changed, and the batch's other sub-trajectories kept their targets.
@@ -264,3 +266,7 @@ def test_reanalyze_replans_the_slice_and_writes_it_back_where_the_episode_contin
     np.testing.assert_array_equal(np.asarray(new_buf.plan_mean)[untouched], np.asarray(buf.plan_mean)[untouched])
     np.testing.assert_array_equal(np.asarray(new_batch.plan_mean[:, 3:]), np.asarray(batch.plan_mean[:, 3:]))
     assert written.sum() > 0 and not np.allclose(want_mean, 0.25)
+    # Re-planned rows are real plans from now on (the buffer's rows were seed-phase rows).
+    np.testing.assert_array_equal(np.asarray(new_buf.planned), written)
+    np.testing.assert_array_equal(np.asarray(new_batch.planned[:, :3]), np.asarray(batch.mask[:, :3]) > 0)
+    assert not np.asarray(new_batch.planned[:, 3:]).any()

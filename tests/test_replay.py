@@ -13,7 +13,7 @@ def simulate(steps, episode_lengths):
     """Drive the buffer like the train loop; obs carry a unique id; return state and reference rows."""
     state = replay.init_replay(N, ROWS, OBS, ACT)
     counter = [0]
-    ref = [[] for _ in range(N)]  # per env: list of (obs_id, first, action, terminated, truncated)
+    ref = [[] for _ in range(N)]  # per env: list of (obs_id, first, action, terminated, truncated, planned)
 
     def new_obs():
         counter[0] += 1
@@ -22,7 +22,7 @@ def simulate(steps, episode_lengths):
     obs = np.array([new_obs() for _ in range(N)], np.float32)
     state = replay.add_first(state, jnp.asarray(obs[:, None]))
     for e in range(N):
-        ref[e].append((obs[e], True, 0.0, False, False))
+        ref[e].append((obs[e], True, 0.0, False, False, False))
     t_in_episode = np.zeros(N, int)
     add = jax.jit(replay.add_step)
     for step in range(steps):
@@ -32,15 +32,16 @@ def simulate(steps, episode_lengths):
         done = np.array([t_in_episode[e] >= episode_lengths[e] for e in range(N)])
         terminated = done & (np.arange(N) == 0)  # env 0 terminates, env 1 is truncated
         truncated = done & ~terminated
+        planned = step % 3 != 0  # like the seed phase, some steps were not planned
         nxt = np.where(done, np.array([new_obs() for _ in range(N)], np.float32), reached)
         state = add(state, reached_obs=jnp.asarray(reached[:, None]), action=jnp.asarray(action[:, None]),
                     reward=jnp.asarray(action * 2), terminated=jnp.asarray(terminated), truncated=jnp.asarray(truncated),
                     plan_mean=jnp.asarray(action[:, None] * 3), plan_std=jnp.asarray(action[:, None] * 4),
-                    done=jnp.asarray(done), next_obs=jnp.asarray(nxt[:, None]))
+                    planned=jnp.asarray(planned), done=jnp.asarray(done), next_obs=jnp.asarray(nxt[:, None]))
         for e in range(N):
-            ref[e].append((reached[e], False, action[e], terminated[e], truncated[e]))
+            ref[e].append((reached[e], False, action[e], terminated[e], truncated[e], planned))
             if done[e]:
-                ref[e].append((nxt[e], True, 0.0, False, False))
+                ref[e].append((nxt[e], True, 0.0, False, False, False))
                 t_in_episode[e] = 0
     return state, ref
 
@@ -52,11 +53,12 @@ def test_wraparound_keeps_the_newest_rows():
         assert len(ref[e]) > ROWS  # wrapped
         for absolute in range(len(ref[e]) - ROWS, len(ref[e])):
             slot = absolute % ROWS
-            obs_id, first, action, term, trunc = ref[e][absolute]
+            obs_id, first, action, term, trunc, planned = ref[e][absolute]
             assert float(state.obs[e, slot, 0]) == obs_id
             assert bool(state.first[e, slot]) == first
             assert float(state.action[e, slot, 0]) == action
             assert bool(state.terminated[e, slot]) == term and bool(state.truncated[e, slot]) == trunc
+            assert bool(state.planned[e, slot]) == planned
             if not first:
                 assert float(state.plan_mean[e, slot, 0]) == 3 * action
                 assert float(state.reward[e, slot]) == 2 * action
@@ -75,9 +77,10 @@ def test_samples_are_consecutive_valid_windows_with_episode_masks():
         assert len(ref[e]) - ROWS <= i0 <= len(ref[e]) - H - 1  # inside the ring, window fits
         alive = 1.0
         for t in range(H):
-            obs_id, first, action, term, _ = ref[e][i0 + t + 1]
+            obs_id, first, action, term, _, planned = ref[e][i0 + t + 1]
             assert float(batch.obs[t + 1, b, 0]) == obs_id
             assert float(batch.action[t, b, 0]) == action and bool(batch.terminated[t, b]) == term
+            assert bool(batch.planned[t, b]) == planned
             alive = alive * (not first)
             assert float(batch.mask[t, b]) == alive
     # Every valid start of both envs is reachable.

@@ -172,7 +172,7 @@ def _batch(cfg, mask):
     return Batch(
         obs=jax.random.normal(k1, (h + 1, b, 5)), action=jax.random.uniform(k2, (h, b, 2), minval=-1, maxval=1),
         reward=jax.random.normal(k3, (h, b)), terminated=jnp.zeros((h, b), bool),
-        plan_mean=jnp.zeros((h, b, 2)), plan_std=jnp.ones((h, b, 2)), mask=mask,
+        plan_mean=jnp.zeros((h, b, 2)), plan_std=jnp.ones((h, b, 2)), planned=jnp.ones((h, b), bool), mask=mask,
         env=jnp.zeros(b, jnp.int32), start=jnp.zeros(b, jnp.int32),
     )
 

@@ -1,7 +1,7 @@
 """The training pipeline end to end on CPU: learning, tracing, seeds, run dir, Ctrl-C.
 
 One tiny TD-MPC2 job on cartpole-balance (2 seeds vmapped) is trained once per session
-and inspected by several tests.
+and inspected by several tests; the same job with GEM-MPC is trained once to compare.
 """
 
 import json
@@ -60,6 +60,39 @@ def test_tiny_agent_beats_a_random_policy_on_cartpole_balance(trained):
     final = [r["eval/return"] for r in _records(trained) if r["step"] == trained.steps]
     assert len(final) == 2 and all(v is not None for v in final)
     assert np.mean(final) > threshold, (final, random.mean(), threshold)
+
+
+@pytest.fixture(scope="session")
+def trained_gem(tmp_path_factory):
+    args = [a for a in TRAIN_ARGS if a != "algo=tdmpc2"] + ["algo=gem"]
+    cfg = config.load(args + [f"run_dir={tmp_path_factory.mktemp('runs') / 'balance_gem'}"])
+    return run.train(cfg, echo=lambda *_: None)
+
+
+def test_gem_learns_cartpole_balance_at_least_as_well_as_tdmpc2(trained, trained_gem):
+    # GEM-MPC issue: the same job, seeds and bar as the TD-MPC2 test above. Measured here:
+    # gem 547 and 402 (mean 475) against tdmpc2's 428 and 500 (464). Over 8 seeds the two are
+    # within noise of each other at 4000 steps (PERFORMANCE.md), so this pins that GEM-MPC
+    # clears the bar and does not fall behind TD-MPC2 on these seeds.
+    random = random_policy_returns()
+    threshold = random.mean() + 6 * random.std() / np.sqrt(16)
+    gem = [r["eval/return"] for r in _records(trained_gem) if r["step"] == trained_gem.steps]
+    tdmpc2 = [r["eval/return"] for r in _records(trained) if r["step"] == trained.steps]
+    assert len(gem) == 2 and all(v is not None for v in gem)
+    assert np.mean(gem) > threshold, (gem, random.mean(), threshold)
+    assert np.mean(gem) >= np.mean(tdmpc2), (gem, tdmpc2)
+
+
+def test_gem_distills_only_real_plans(trained_gem):
+    # The pretraining updates at the end of the seed phase see only random actions: no plan
+    # to distill, so no gate rate; once the planner acts, both gates pass some targets.
+    by_step = {r["step"]: r for r in _records(trained_gem) if r["seed"] == 0}
+    assert by_step[1000]["train/updates"] == 1000
+    assert by_step[1000]["gate/bc_rate"] is None and by_step[1000]["gate/reg_rate"] is None
+    assert by_step[1000]["loss/pi_bc"] == 0.0 and by_step[1000]["loss/pi_reg"] == 0.0
+    for step in (2000, 3000, 4000):
+        assert 0.0 < by_step[step]["gate/bc_rate"] < 1.0 and 0.0 < by_step[step]["gate/reg_rate"] < 1.0
+        assert by_step[step]["loss/pi_bc"] > 0.0
 
 
 def _records(result):
