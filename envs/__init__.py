@@ -12,7 +12,17 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import os
 from typing import Any, Callable
+
+# XLA:CPU (JAX 0.10) deadlocks running the h1hand step batched over 16 or more envs on a
+# 2-core machine: the computation waits forever on a futex with the CPU idle. Without the
+# concurrency-optimized scheduler it runs (so it does with XNNPACK off, but that changes the
+# matmul kernels and so the numbers). XLA reads the flag when JAX creates its CPU client,
+# i.e. at the first computation: import envs before running any.
+_NO_CONCURRENT_SCHEDULER = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+if "xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_NO_CONCURRENT_SCHEDULER}".strip()
 
 
 
@@ -46,6 +56,18 @@ _REGISTRY: dict[str, TaskSpec] = {
     "humanoid-run": TaskSpec("envs.tasks.humanoid", "HumanoidConfig", lambda mod, cfg: mod.Humanoid(cfg),
                              defaults={"move_speed": 10.0}, summary="DMC humanoid, run at 10 m/s"),
 }
+
+
+# HumanoidBench locomotion (../shared/humanoidbench.md), both robots. Kept in sync with
+# envs.robots.scenes.TASKS by a test (that module imports mujoco: not at package import).
+HUMANOIDBENCH_TASKS = ("stand", "walk", "run", "reach", "hurdle", "crawl", "maze", "sit_simple", "sit_hard",
+                       "balance_simple", "balance_hard", "stair", "slide", "pole")
+_HUMANOIDBENCH_ROBOTS = {"h1hand": "Unitree H1 with two dexterous hands, 61 actuators", "h1": "Unitree H1, 19 actuators"}
+for _robot, _about in _HUMANOIDBENCH_ROBOTS.items():
+    for _task in HUMANOIDBENCH_TASKS:
+        _REGISTRY[f"{_robot}-{_task}"] = TaskSpec(
+            "envs.tasks.humanoidbench", "HumanoidBenchConfig", lambda mod, cfg: mod.HumanoidBench(cfg),
+            defaults={"robot": _robot, "task": _task}, summary=f"HumanoidBench {_task}, {_about}")
 
 
 def wrap_for_training(env, num_envs: int):

@@ -93,6 +93,16 @@ def match_dtypes(new: Any, like: Any) -> Any:
     return jax.tree.map(lambda n, l: jnp.asarray(n).astype(l.dtype), new, like)
 
 
+def center_of_mass_velocity(mjx_model, data, body_mass: jax.Array, total_mass: float) -> jax.Array:
+    """float[3]: ``sum_b body_mass[b] * v_b / total_mass``, v_b the linear velocity of body
+    b's centre of mass (``body_mass`` zero outside the bodies of interest)."""
+    ang, lin = data.cvel[:, :3], data.cvel[:, 3:]
+    # cvel's linear part is taken at the tree root's subtree com; move it to each body com.
+    offset = data.xipos - data.subtree_com[mjx_model.body_rootid]
+    body_lin = lin - jnp.cross(offset, ang)
+    return jnp.sum(body_mass[:, None] * body_lin, axis=0) / total_mass
+
+
 class MjxEnv(Env):
     """Base for MuJoCo MJX tasks.
 
@@ -168,7 +178,8 @@ class MjxEnv(Env):
     # ------------------------------------------------------------------ task hooks
     @abc.abstractmethod
     def _reset_data(self, key: jax.Array) -> tuple[mjx.Data, dict[str, Any]]:
-        """Random initial physics state (after ``mjx.forward``) and task info."""
+        """Random initial physics state and task info: after ``mjx.forward``, or after
+        ``mjx.kinematics`` alone where the observation needs no forces or contacts."""
 
     @abc.abstractmethod
     def _observe(self, data: mjx.Data, info: dict[str, Any]) -> jax.Array:
@@ -192,6 +203,13 @@ class MjxEnv(Env):
         qvel = jnp.zeros(self._mj_model.nv, jnp.float32) if qvel is None else qvel
         data = data.replace(qpos=qpos.astype(data.qpos.dtype), qvel=qvel.astype(data.qvel.dtype))
         return mjx.forward(self._mjx_model, data)
+
+    def make_kinematics(self, qpos: jax.Array) -> mjx.Data:
+        """Physics data at ``qpos`` (zero velocity) with only positions and orientations
+        computed: far cheaper to compile and run than :meth:`make_data`, enough for a reset
+        whose observation needs no forces or contacts (``mjx.step`` recomputes them all)."""
+        data = mjx.make_data(self._mjx_model)
+        return mjx.kinematics(self._mjx_model, data.replace(qpos=qpos.astype(data.qpos.dtype)))
 
     def physics_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
         """``n_substeps`` physics steps at fixed ``ctrl`` (inner ``lax.scan``)."""

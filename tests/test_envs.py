@@ -54,7 +54,11 @@ def _rollout(name):
 _CACHE = {}
 
 
-@pytest.fixture(params=envs.names(), scope="session")
+# HumanoidBench tasks have their own compiled checks (tests/test_humanoidbench_physics.py).
+DMC_TASKS = [n for n in envs.names() if n.split("-")[0] not in ("h1", "h1hand")]
+
+
+@pytest.fixture(params=DMC_TASKS, scope="session")
 def rollout(request):
     if request.param not in _CACHE:
         _CACHE[request.param] = _rollout(request.param)

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs.base import MjxEnv
+from envs.base import MjxEnv, center_of_mass_velocity
 from envs.rewards import tolerance
 
 STAND_HEIGHT = 1.4
@@ -126,12 +126,6 @@ class Humanoid(MjxEnv):
         qpos = qpos.at[2].add(jnp.maximum(0.0, -lowest))
         return self.make_data(qpos), {}
 
-    def make_kinematics(self, qpos):
-        from envs._mjx import mjx
-
-        data = mjx.make_data(self.mjx_model).replace(qpos=qpos)
-        return mjx.kinematics(self.mjx_model, data)
-
     def _lowest_point(self, data):
         pos = data.geom_xpos[self._lift_geoms]
         axis_z = data.geom_xmat[self._lift_geoms, 2, 2]  # z component of the capsule axis
@@ -146,11 +140,7 @@ class Humanoid(MjxEnv):
 
     def center_of_mass_velocity(self, data):
         """Linear velocity of the whole body's centre of mass (DMC's torso subtree)."""
-        ang, lin = data.cvel[:, :3], data.cvel[:, 3:]
-        # cvel's linear part is taken at the tree root's subtree com; move it to each body com.
-        offset = data.xipos - data.subtree_com[self.mjx_model.body_rootid]
-        body_lin = lin - jnp.cross(offset, ang)
-        return jnp.sum(self._body_mass[:, None] * body_lin, axis=0) / self._total_mass
+        return center_of_mass_velocity(self.mjx_model, data, self._body_mass, self._total_mass)
 
     def extremities(self, data):
         torso_frame = data.xmat[self._torso]

@@ -1,0 +1,75 @@
+"""HumanoidBench tasks compiled: all 28 reset and step under jit + vmap; 1000-step rollouts.
+
+The tasks compile in subprocesses (tests/helpers/humanoidbench_run.py), two at a time and at
+XLA's lowest CPU optimization level: compiling MJX physics dominates, running it is cheap.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import envs
+
+HELPER = Path(__file__).parent / "helpers" / "humanoidbench_run.py"
+TASKS = [f"{robot}-{task}" for robot in ("h1hand", "h1") for task in envs.HUMANOIDBENCH_TASKS]
+OBS = {"h1hand": 151, "h1": 51}
+EXTRA_OBS = {"reach": 6, "sit_hard": 13, "balance_simple": 13, "balance_hard": 26}
+
+
+def _run(args: list[str]) -> list[dict]:
+    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()}
+    done = subprocess.run([sys.executable, str(HELPER), *args], capture_output=True, text=True, env=env, timeout=1800)
+    assert done.returncode == 0, f"{args[:2]} failed:\n{done.stderr[-3000:]}"
+    return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
+
+
+@pytest.fixture(scope="session")
+def results():
+    # Two workers: the 1000-step rollouts and the smaller half of the tasks share one.
+    jobs = [["rollout", "h1hand-walk"], ["smoke", *TASKS[:16]], ["smoke", *TASKS[16:]]]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        outputs = list(pool.map(_run, jobs))
+    smoke = {r["task"]: r for out in outputs[1:] for r in out}
+    print("seconds per job item:", {r["task"]: r["seconds"] for out in outputs for r in out})
+    return {"rollout": outputs[0][0], "smoke": smoke}
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_task_resets_and_steps_under_jit_and_vmap(results, name):
+    r = results["smoke"][name]
+    robot, task = name.split("-", 1)
+    obs = OBS[robot] + EXTRA_OBS.get(task, 0)
+    assert r["action_size"] == {"h1hand": 61, "h1": 19}[robot]
+    assert r["reset_obs_shape"] == [2, obs] and r["obs_shape"] == [2, 2, obs] and r["reward_shape"] == [2, 2]
+    assert r["finite"], name
+    assert r["metrics"] and all(k.startswith("reward/") for k in r["metrics"])
+
+
+def test_random_actions_make_the_robot_fall_without_blowing_up(results):
+    r = results["rollout"]["random"]
+    assert len(r["finite"]) == 1000 and all(r["finite"])
+    assert min(r["pelvis_z"]) < 0.5 and any(r["done"])  # it falls (walk ends below 0.2 m)
+    # No explosion: the robot stays on the ground, never launched or sunk through the floor.
+    assert -0.2 < min(r["pelvis_z"]) and max(r["pelvis_z"]) < 1.5 and max(r["head"]) < 2.0
+
+
+def test_holding_the_keyframe_keeps_h1hand_upright_for_40_steps(results):
+    # With constant targets the robot is an inverted pendulum on its ankle springs: two ankles
+    # of kp 40 N m/rad (the original's gains) against m g L = 53 kg * 9.81 * ~0.9 m ~ 470 N m/rad
+    # of gravity. It cannot stand passively; from the reset noise it leans back and tips over
+    # its heels after about 60 control steps (the original model does the same, see
+    # docs/humanoidbench.md). Standing longer is the agent's job.
+    r = results["rollout"]["hold"]
+    assert len(r["finite"]) == 1000 and all(r["finite"])
+    head, upright = np.array(r["head"]), np.array(r["upright"])
+    assert (head[:40] > 1.5).all() and (upright[:40] > 0.9).all(), (head[:40:5], upright[:40:5])
+    assert -0.2 < head.min() and head.max() < 2.0
+    # Random actions bring it down faster than holding still does.
+    random_head = np.array(results["rollout"]["random"]["head"])
+    assert np.argmax(random_head < 1.0) < np.argmax(head < 1.0)
