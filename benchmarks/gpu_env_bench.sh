@@ -17,5 +17,5 @@ for task in ${TASKS:-humanoid-walk}; do
     run task=$task num_envs=$n steps=${STEPS:-50} repeats=5
   done
 done
-[ -n "${NO_RESET_ENVS:-256}" ] && run task=humanoid-walk num_envs=${NO_RESET_ENVS:-256} steps=${STEPS:-50} repeats=5 autoreset=false
+[ -n "${NO_RESET_ENVS-256}" ] && run task=humanoid-walk num_envs=${NO_RESET_ENVS-256} steps=${STEPS:-50} repeats=5 autoreset=false
 echo "--- rows"; grep "markdown row" "$OUT/env_bench.log"
