@@ -58,8 +58,8 @@ _REGISTRY: dict[str, TaskSpec] = {
 }
 
 
-# HumanoidBench locomotion (../shared/humanoidbench.md), both robots. Kept in sync with
-# envs.robots.scenes.TASKS by a test (that module imports mujoco: not at package import).
+# HumanoidBench locomotion (../shared/humanoidbench.md), both robots; envs.robots.scenes
+# builds a scene for each (it imports mujoco, so the list lives here, cheap to import).
 HUMANOIDBENCH_TASKS = ("stand", "walk", "run", "reach", "hurdle", "crawl", "maze", "sit_simple", "sit_hard",
                        "balance_simple", "balance_hard", "stair", "slide", "pole")
 _HUMANOIDBENCH_ROBOTS = {"h1hand": "Unitree H1 with two dexterous hands, 61 actuators", "h1": "Unitree H1, 19 actuators"}

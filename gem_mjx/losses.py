@@ -236,8 +236,8 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
       eq:bc_gating (raw Q_bc, N_bc samples of pi_bc, lambda = 1 / planner temperature).
 
     Each term is a rho^t-weighted mean over steps of a mean over the targets that are valid
-    (inside the episode, and a real plan: ``batch.planned``) and passed their gate: a failing target contributes zero loss and
-    does not dilute the mean.
+    (inside the episode, and a real plan: ``batch.planned``) and passed their gate: a failing
+    target contributes zero loss and does not dilute the mean.
 
     Returns:
         (loss, (new_scale, metrics)).

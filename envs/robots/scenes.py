@@ -49,8 +49,9 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-TASKS = ("stand", "walk", "run", "reach", "hurdle", "crawl", "maze", "sit_simple", "sit_hard",
-         "balance_simple", "balance_hard", "stair", "slide", "pole")
+from envs import HUMANOIDBENCH_TASKS
+
+TASKS = HUMANOIDBENCH_TASKS  # the registry's list (envs/__init__.py), in the benchmark's order
 
 _BOX = mujoco.mjtGeom.mjGEOM_BOX
 _SPHERE = mujoco.mjtGeom.mjGEOM_SPHERE
