@@ -60,11 +60,11 @@ def test_random_actions_make_the_robot_fall_without_blowing_up(results):
 
 
 def test_holding_the_keyframe_keeps_h1hand_upright_for_40_steps(results):
-    # With constant targets the robot is an inverted pendulum on its ankle springs: two ankles
-    # of kp 40 N m/rad (the original's gains) against m g L = 53 kg * 9.81 * ~0.9 m ~ 470 N m/rad
-    # of gravity. It cannot stand passively; from the reset noise it leans back and tips over
-    # its heels after about 60 control steps (the original model does the same, see
-    # docs/humanoidbench.md). Standing longer is the agent's job.
+    # With constant targets h1hand cannot stand: the keyframe puts its centre of mass above
+    # the ankles, 5 cm ahead of the heel edge, and the knees sag under load (kp 300) until it
+    # has drifted past the heels; the ankles (kp 40 N m/rad, force-limited to 40 N m, the
+    # original's gains) cannot pull it back. It tips backwards after about 55 control steps;
+    # the original model with the same foot primitives does the same (docs/humanoidbench.md).
     r = results["rollout"]["hold"]
     assert len(r["finite"]) == 1000 and all(r["finite"])
     head, upright = np.array(r["head"]), np.array(r["upright"])
@@ -73,3 +73,15 @@ def test_holding_the_keyframe_keeps_h1hand_upright_for_40_steps(results):
     # Random actions bring it down faster than holding still does.
     random_head = np.array(results["rollout"]["random"]["head"])
     assert np.argmax(random_head < 1.0) < np.argmax(head < 1.0)
+
+
+def test_keyframe_targets_with_ankle_feedback_keep_h1hand_upright_for_1000_steps(results):
+    # The same targets plus a two-gain ankle feedback that keeps the centre of mass over the
+    # middle of the soles (tests/helpers/humanoidbench_run.py): the robot stands the whole
+    # episode, so standing is a matter of control, and the model stays sane for 1000 steps.
+    r = results["rollout"]["balance"]
+    assert len(r["finite"]) == 1000 and all(r["finite"]) and not any(r["done"])
+    head, upright, pelvis = np.array(r["head"]), np.array(r["upright"]), np.array(r["pelvis_z"])
+    assert (head > 1.55).all() and (upright > 0.95).all(), (head.min(), upright.min())
+    # At rest, not drifting: the last 200 steps move the head by less than 2 cm.
+    assert np.ptp(head[-200:]) < 0.02 and np.ptp(pelvis[-200:]) < 0.02

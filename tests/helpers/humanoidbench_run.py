@@ -55,42 +55,70 @@ def smoke(name: str) -> dict:
             "metrics": sorted(metrics), "rewards": np.asarray(reward).tolist()}
 
 
-def rollout(name: str, steps: int = 1000) -> dict:
-    """One env for ``steps`` agent steps under random actions, and holding the keyframe's joint
-    positions as targets; per step head height, pelvis height, upright, and whether it ended."""
-    env = envs.make(name)
+# Ankle balance feedback for the "balance" rollout: push the centre of mass towards a point
+# 4 cm ahead of the foot sites (the middle of the sole; the keyframe stands with it above the
+# ankles, 5 cm from the heel edge), in rad of ankle target per m and per m/s.
+BALANCE_SETPOINT, BALANCE_KP, BALANCE_KD = 0.04, 20.0, 2.0
+
+
+def keyframe_action(env) -> np.ndarray:
+    """The action in [-1, 1] whose position targets equal the keyframe's joint positions
+    (tendon actuators: their joints' weighted sum, as each drives a coupled pair)."""
     m = env.mj_model
     lo, hi = m.actuator_ctrlrange.T
-    # The position targets that equal the keyframe's joint positions (tendon actuators: their
-    # joints' sum, as each drives a coupled pair), mapped back into [-1, 1].
     keyframe = np.asarray(env._keyframe, np.float64)
     target = np.zeros(m.nu)
     for a in range(m.nu):
         if m.actuator_trntype[a] == 0:  # joint transmission
             target[a] = keyframe[m.jnt_qposadr[m.actuator_trnid[a, 0]]]
-        else:  # tendon: sum of its joints' coefficient * angle
+        else:
             tendon = m.actuator_trnid[a, 0]
             for w in range(m.tendon_adr[tendon], m.tendon_adr[tendon] + m.tendon_num[tendon]):
                 target[a] += m.wrap_prm[w] * keyframe[m.jnt_qposadr[m.wrap_objid[w]]]
-    hold = np.clip(2 * (target - lo) / (hi - lo) - 1, -1, 1)
+    return np.clip(2 * (target - lo) / (hi - lo) - 1, -1, 1)
+
+
+def rollout(name: str, steps: int = 1000) -> dict:
+    """One env for ``steps`` agent steps under three action streams: random actions; holding
+    the keyframe's joint positions as targets ("hold"); and the same targets with the ankle
+    balance feedback above ("balance"). Per step: head height, pelvis height, upright, done,
+    finite. One compiled function serves all three (feedback gain 0 for the first two)."""
+    env = envs.make(name)
+    m = env.mj_model
+    lo, hi = m.actuator_ctrlrange.T
+    ankles = np.array([m.actuator(f"{side}_ankle").id for side in ("left", "right")])
+    # ctrl change of 1 rad -> action change 2 / (hi - lo) on the ankle actuators only
+    ankle_scale = np.zeros(m.nu, np.float32)
+    ankle_scale[ankles] = 2.0 / (hi - lo)[ankles]
+    root, feet = m.body("pelvis").id, [m.site(f"{side}_foot").id for side in ("left", "right")]
+
+    def com_ahead_of_feet(d):
+        return d.subtree_com[root, 0] - 0.5 * (d.site_xpos[feet[0], 0] + d.site_xpos[feet[1], 0]) - BALANCE_SETPOINT
 
     @jax.jit
-    def run(key, actions):
+    def run(key, actions, gains):
         state = env.reset(key)
 
-        def body(state, action):
-            state = env.step(state, action)
+        def body(carry, action):
+            state, previous, t = carry
+            # The reset computes kinematics only (no subtree_com): no feedback on the first step.
+            error = jnp.where(t > 0, com_ahead_of_feet(state.data), 0.0)
+            rate = jnp.where(t > 1, (error - previous) / env.dt, 0.0)
+            feedback = gains[0] * error + gains[1] * rate
+            state = env.step(state, jnp.clip(action + feedback * ankle_scale, -1, 1))
             d = state.data
-            return state, (env.head_height(d), d.qpos[2], env.torso_upright(d), state.done,
-                           jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
+            return (state, error, t + 1), (env.head_height(d), d.qpos[2], env.torso_upright(d), state.done,
+                                    jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
 
-        return jax.lax.scan(body, state, actions)[1]
+        return jax.lax.scan(body, (state, jnp.float32(0), jnp.int32(0)), actions)[1]
 
     random = np.asarray(jax.random.uniform(jax.random.PRNGKey(1), (steps, m.nu), minval=-1, maxval=1))
+    hold = np.broadcast_to(keyframe_action(env), (steps, m.nu))
     out = {"task": name}
-    for label, actions in (("random", random), ("hold", np.broadcast_to(hold, (steps, m.nu)))):
-        head, pelvis, upright, done, finite = (np.asarray(x).tolist() for x in run(jax.random.PRNGKey(0),
-                                                                                      jnp.asarray(actions)))
+    for label, actions, gains in (("random", random, (0.0, 0.0)), ("hold", hold, (0.0, 0.0)),
+                                  ("balance", hold, (BALANCE_KP, BALANCE_KD))):
+        series = run(jax.random.PRNGKey(0), jnp.asarray(actions, jnp.float32), jnp.asarray(gains, jnp.float32))
+        head, pelvis, upright, done, finite = (np.asarray(x).tolist() for x in series)
         out[label] = {"head": head, "pelvis_z": pelvis, "upright": upright, "done": done, "finite": finite}
     return out
 
