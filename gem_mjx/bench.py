@@ -138,6 +138,7 @@ class TrainBenchResult:
     task: str
     num_envs: int
     seeds: int
+    devices: int
     model_size: str
     utd: float
     device: str
@@ -162,6 +163,11 @@ class TrainBenchResult:
         return 1e6 / self.env_steps_per_s / 3600.0
 
     @property
+    def step_ms_per_seed(self) -> float:
+        """Wall time per agent step per seed: chunk time over (agent steps x seeds)."""
+        return 1000.0 * self.chunk_s / (self.steps_per_chunk * self.seeds)
+
+    @property
     def update_ms(self) -> float:
         """Chunk time per update of one seed (planning and physics included)."""
         return 1000.0 * self.chunk_s / self.updates_per_chunk
@@ -169,8 +175,8 @@ class TrainBenchResult:
     def markdown_row(self) -> str:
         return (
             f"| {self.device} | {self.algo} | {self.task} | {self.model_size} | {self.num_envs} | {self.seeds} |"
-            f" {self.utd:g} | {self.compile_s:.1f} | {self.env_steps_per_s:,.1f} | {self.updates_per_s:,.1f} |"
-            f" {self.hours_per_million:.2f} |"
+            f" {self.devices} | {self.utd:g} | {self.compile_s:.1f} | {self.env_steps_per_s:,.1f} |"
+            f" {self.updates_per_s:,.1f} | {self.step_ms_per_seed:.3f} | {self.hours_per_million:.2f} |"
         )
 
 
@@ -206,6 +212,7 @@ def bench_train(cfg, chunks: int = 3) -> TrainBenchResult:
         times.append(time.perf_counter() - start)
     return TrainBenchResult(
         algo=cfg.train.algo, task=cfg.env.task, num_envs=cfg.env.num_envs, seeds=cfg.train.seeds,
+        devices=trainer.mesh.devices.size,
         model_size=cfg.model.size, utd=cfg.train.utd, device=device_name(), compile_s=compile_s,
         chunk_s=statistics.median(times), steps_per_chunk=trainer.steps_per_chunk,
         updates_per_chunk=trainer.updates_per_step * trainer.scan_steps,

@@ -6,6 +6,7 @@
     gem-mjx train  [key=value ...]      run a training job
     gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 ...]
     gem-mjx bench train algo=tdmpc2 task=NAME num_envs=N seeds=S [chunks=3 ...]
+    gem-mjx report RUN_DIR [RUN_DIR ...] [out=DIR exclude=reach]
 
 Errors in arguments print one line ``gem-mjx: error: ...`` and exit with status 2.
 """
@@ -63,6 +64,23 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_report(args) -> int:
+    from gem_mjx import report
+
+    dirs, options = [], {"out": "report", "exclude": "reach"}
+    for item in args.items:
+        key, sep, value = item.partition("=")
+        if sep and key in options:
+            options[key] = value
+        elif sep:
+            raise ConfigError(f"unknown report option '{key}'; valid: out=DIR, exclude=SUFFIX[,SUFFIX] (or none)")
+        else:
+            dirs.append(item)
+    exclude = () if options["exclude"] in ("", "none") else tuple(options["exclude"].split(","))
+    report.report(dirs, out=options["out"], exclude=exclude)
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from gem_mjx import bench
 
@@ -103,10 +121,11 @@ def _bench_train(args) -> int:
         raise ConfigError(f"algo '{cfg.train.algo}' is not available; available algos: "
                           + ", ".join(config_lib.algo_config_names()))
     r = bench.bench_train(cfg, chunks=chunks)
-    header = ("algo", "task", "model", "num_envs", "seeds", "utd", "compile s", "env steps/s/seed",
-              "updates/s/seed", "ms/update", "h per 1M steps")
-    row = (r.algo, r.task, r.model_size, str(r.num_envs), str(r.seeds), f"{r.utd:g}", f"{r.compile_s:.1f}",
-           f"{r.env_steps_per_s:,.1f}", f"{r.updates_per_s:,.1f}", f"{r.update_ms:.2f}", f"{r.hours_per_million:.2f}")
+    header = ("algo", "task", "model", "num_envs", "seeds", "devices", "utd", "compile s", "env steps/s/seed",
+              "updates/s/seed", "ms/update", "ms/step/seed", "h per 1M steps")
+    row = (r.algo, r.task, r.model_size, str(r.num_envs), str(r.seeds), str(r.devices), f"{r.utd:g}",
+           f"{r.compile_s:.1f}", f"{r.env_steps_per_s:,.1f}", f"{r.updates_per_s:,.1f}", f"{r.update_ms:.2f}",
+           f"{r.step_ms_per_seed:.3f}", f"{r.hours_per_million:.2f}")
     _print_rows(f"gem-mjx bench train on {r.device}", header, row)
     print(f"({r.steps_per_chunk} agent steps and {r.updates_per_chunk} updates per seed per chunk, median of"
           f" {chunks} chunks after 2 warm-up chunks; ms/update includes planning and physics)")
@@ -172,6 +191,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("target", choices=["env", "train"], help="what to measure")
     p.add_argument("overrides", nargs="*", metavar="key=value")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser(
+        "report",
+        help="IQM with 95%% bootstrap CIs, learning curves and gate rates from run dirs",
+        description="gem-mjx report RUN_DIR [RUN_DIR ...] [out=report exclude=reach]: per-task and aggregate"
+        " IQM of final evaluation returns (stratified bootstrap), report.md, learning_curves.png, gate_rates.png",
+    )
+    p.add_argument("items", nargs="+", metavar="RUN_DIR|key=value")
+    p.set_defaults(func=_cmd_report)
     return parser
 
 

@@ -170,7 +170,10 @@ class TrainConfig:
     # Agent steps per seed, summed over that seed's envs (the unit of published curves).
     steps: int = 1_000_000
     seed: int = 0
+    # Seeds trained together (vmapped); seed i is the run with seed `seed + i`.
     seeds: int = 1
+    # Local devices the seed axis is split over (seeds must be a multiple); none: all of them.
+    devices: int | None = None
     # Gradient updates per agent step: a scan step does num_envs * utd updates.
     utd: float = 1.0
     # None: max(1000, 5 * episode_length) random steps (TD-MPC2).
@@ -568,7 +571,7 @@ def validate(cfg: Config) -> Config:
     for key, value in positive.items():
         if value <= 0:
             raise ConfigError(f"{key} must be a positive integer, got {value}")
-    for key in ("env.episode_length", "env.action_repeat", "train.seed_steps"):
+    for key in ("env.episode_length", "env.action_repeat", "train.seed_steps", "train.devices"):
         section, name = key.split(".")
         value = getattr(getattr(cfg, section), name)
         if value is not None and value <= 0:

@@ -17,6 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from gem_mjx import agent as agent_lib
 from gem_mjx import config as config_lib
 from gem_mjx import replay as replay_lib
 from gem_mjx.config import Config, ConfigError
@@ -55,18 +56,47 @@ def device_memory_bytes() -> tuple[str, int | None]:
         return device.platform, None
 
 
-def check_replay_fits(cfg: Config, obs_dim: int, action_dim: int, echo=print) -> int:
-    per_seed = replay_lib.replay_bytes(cfg.replay.capacity, cfg.env.num_envs, obs_dim, action_dim)
-    total = per_seed * cfg.train.seeds
+def estimate_memory(trainer: Trainer) -> dict[str, int]:
+    """Device bytes one seed needs, by part: the train carry exactly (replay from its row
+    layout; networks with target and optimizer state, env batch and planner warm starts from
+    the carry's shapes) and the planning/update workspace approximately (the largest of: every
+    MPPI sample's latent and hidden activations over the horizon, for the training envs or the
+    evaluation episodes; the update's activations over the sampled windows, with gradients)."""
+    cfg, seeds, env = trainer.cfg, trainer.cfg.train.seeds, trainer.env
+    shapes = trainer.carry_shapes(replay_rows=cfg.planner.horizon + 2).seeds  # replay counted below
+    nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)) // seeds  # noqa: E731
+    m, p = cfg.model, cfg.planner
+    width = m.latent_dim + 2 * m.mlp_dim * max(1, m.num_q // 2)
+    samples = p.num_samples * agent_lib.num_branches(cfg) * (p.horizon + 1) * width * 4
+    update = 3 * cfg.replay.batch_size * (p.horizon + 1) * (env.observation_size + 4 * width) * 4
+    return {
+        "replay": replay_lib.replay_bytes(cfg.replay.capacity, cfg.env.num_envs, env.observation_size, env.action_size),
+        "networks + optimizer": nbytes(shapes.agent),
+        "envs + warm starts": nbytes((shapes.env_state, shapes.plan_mean)),
+        "workspace (approx.)": max(samples * max(cfg.env.num_envs, cfg.train.eval_episodes), update),
+    }
+
+
+def check_memory_fits(trainer: Trainer, echo=print) -> int:
+    """Refuse a sweep whose estimated memory per device exceeds 90% of what is free there."""
+    cfg = trainer.cfg
+    parts = estimate_memory(trainer)
+    per_seed = sum(parts.values())
+    devices = trainer.mesh.devices.size
+    per_device = per_seed * cfg.train.seeds // devices
     platform, free = device_memory_bytes()
-    echo(f"replay: {per_seed / 2**30:.2f} GiB per seed x {cfg.train.seeds} seeds = {total / 2**30:.2f} GiB"
-         f" on {platform} ({'unknown' if free is None else f'{free / 2**30:.1f} GiB'} free)")
-    if free is not None and total > 0.8 * free:
+    gib = lambda b: f"{b / 2**30:.2f} GiB"  # noqa: E731
+    echo(f"memory: {gib(per_seed)} per seed (" + ", ".join(f"{k} {gib(v)}" for k, v in parts.items())
+         + f") x {cfg.train.seeds // devices} seed(s) per device = {gib(per_device)} on each of {devices} {platform}"
+         f" device(s) ({'unknown' if free is None else gib(free)} free)")
+    if free is not None and per_device > 0.9 * free:
+        fit = int(0.9 * free // per_seed) // 1 * devices
+        hint = f"seeds={fit}" if fit >= devices else "a smaller model"
         raise ConfigError(
-            f"replay of {total / 2**30:.2f} GiB does not fit in the {free / 2**30:.1f} GiB free on {platform};"
-            " lower replay.capacity, train.seeds or env.num_envs"
+            f"{cfg.train.seeds} seed(s) need about {gib(per_device)} per device but {gib(free)} is free on {platform};"
+            f" choose {hint}, or lower replay.capacity (replay is {gib(parts['replay'])} per seed) or env.num_envs"
         )
-    return total
+    return per_device
 
 
 class _StopFlag:
@@ -107,24 +137,27 @@ class TrainResult:
     stopped: bool  # stopped early by a signal
     trainer: Trainer
     carry: TrainCarry
+    frozen: dict  # seed index -> {"step", "cause"} of each seed that went non-finite
 
 
-def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None) -> TrainResult:
+def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, prepare_carry=None) -> TrainResult:
     """Run the job of ``cfg``.
 
     Args:
         echo: where one-line messages go.
         progress: override ``cfg.logging.progress``.
         on_chunk: optional ``f(chunk_index)`` called after each chunk is logged.
+        prepare_carry: optional ``f(carry) -> carry`` applied once after init (the tests
+            inject faults with it).
     """
     config_lib.validate(cfg)
     env = make_env(cfg)
     if jax.devices()[0].platform == "cpu" and cfg.model.size != "tiny":
         echo(f"note: no GPU found; the {cfg.model.size} model on a CPU is slow. "
              "`gem-mjx train preset=cpu` trains a tiny model in minutes.")
-    check_replay_fits(cfg, env.observation_size, env.action_size, echo)
-    run_dir = prepare_run_dir(cfg)
     trainer = make_train(cfg, env)
+    check_memory_fits(trainer, echo)
+    run_dir = prepare_run_dir(cfg)
     num_envs, steps_per_chunk = cfg.env.num_envs, trainer.steps_per_chunk
     chunks = max(1, -(-cfg.train.steps // steps_per_chunk))
     if chunks * steps_per_chunk != cfg.train.steps:
@@ -133,24 +166,39 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None) 
          f" {chunks * steps_per_chunk} steps per seed, seed phase {trainer.seed_steps} steps")
     show_progress = cfg.logging.progress if progress is None else progress
     carry = trainer.init(cfg.train.seed)
-    eval_key = jax.random.PRNGKey(cfg.train.seed + 10_000)
+    if prepare_carry is not None:
+        carry = prepare_carry(carry)
+    evaluations = 0
+    frozen: dict[int, dict] = {}  # seed index -> {"step", "cause"}
     metrics_file = (run_dir / "metrics.jsonl").open("a")
     start = time.perf_counter()
     last_eval, next_eval, stopped = None, cfg.train.eval_every, False
     bar = _Progress(chunks * steps_per_chunk, show_progress)
     def evaluate():
-        nonlocal eval_key
-        eval_key, key = jax.random.split(eval_key)
-        return np.asarray(jax.device_get(trainer.evaluate(carry, key)))
+        nonlocal evaluations
+        evaluations += 1
+        return np.asarray(jax.device_get(trainer.evaluate(carry, evaluations - 1)))
+
+    def note_frozen(summary):
+        for seed in map(int, np.flatnonzero(summary["health/frozen"])):
+            if seed not in frozen:
+                cause = trainer.health_causes[int(summary["health/cause"][seed])]
+                frozen[seed] = {"step": int(summary["health/step"][seed]), "cause": cause}
+                echo(f"seed {cfg.train.seed + seed} froze at step {frozen[seed]['step']}: {cause} went non-finite;"
+                     f" {cfg.train.seeds - len(frozen)} other seed(s) continue")
 
     def write(step, summary, eval_returns):
         wall = time.perf_counter() - start
         for seed in range(cfg.train.seeds):
             record = {"step": step, "seed": cfg.train.seed + seed, "wall_s": round(wall, 3)}
             for name, values in (summary or {}).items():
-                record[name] = _scalar(values[seed])
+                if not name.startswith("health/"):
+                    # a frozen seed's training metrics are those of its rejected updates: not logged
+                    record[name] = None if seed in frozen else _scalar(values[seed])
             if summary is not None and summary["train/episodes"][seed] == 0:
                 record["train/return"] = None
+            if seed in frozen:
+                record.update({"frozen": True, "frozen_step": frozen[seed]["step"], "frozen_cause": frozen[seed]["cause"]})
             if eval_returns is not None:
                 record["eval/return"] = _scalar(eval_returns[seed])
             metrics_file.write(json.dumps(record) + "\n")
@@ -162,6 +210,7 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None) 
         for index in range(chunks):
             carry, summary = trainer.chunk(carry)
             summary = jax.device_get(summary)
+            note_frozen(summary)
             step = (index + 1) * steps_per_chunk
             eval_returns = None
             if step >= next_eval or index == chunks - 1 or stop.requested:
@@ -189,12 +238,27 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None) 
                 break
     metrics_file.close()
     seconds = time.perf_counter() - start
+    final = None if eval_returns is None else [_scalar(x) for x in eval_returns]
+    write_summary(run_dir, cfg, step, seconds, stopped, final, frozen)
     if stopped:
         echo(f"stopped after {step} steps; metrics kept in {run_dir / 'metrics.jsonl'}")
     echo(f"done: {step} steps per seed in {seconds:.0f} s; last eval return "
-         + ("-" if last_eval is None else f"{last_eval:.1f}"))
+         + ("-" if last_eval is None else f"{last_eval:.1f}")
+         + ("" if not frozen else f"; frozen seeds: {sorted(cfg.train.seed + s for s in frozen)}"))
     return TrainResult(run_dir=run_dir, steps=step, seconds=seconds, eval_return=last_eval, stopped=stopped,
-                       trainer=trainer, carry=carry)
+                       trainer=trainer, carry=carry, frozen=frozen)
+
+
+def write_summary(run_dir: Path, cfg: Config, step: int, seconds: float, stopped: bool, final, frozen) -> None:
+    """``summary.json``: per seed its last evaluation return and whether (and why) it froze."""
+    seeds = [{"seed": cfg.train.seed + i, "final_eval_return": None if final is None else final[i],
+              "frozen": i in frozen, **({"frozen_step": frozen[i]["step"], "frozen_cause": frozen[i]["cause"]}
+                                        if i in frozen else {})} for i in range(cfg.train.seeds)]
+    summary = {"algo": cfg.train.algo, "task": cfg.env.task, "steps": step, "seconds": round(seconds, 1),
+               "stopped": stopped, "seeds": seeds}
+    tmp = run_dir / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    tmp.replace(run_dir / "summary.json")
 
 
 class _Progress:

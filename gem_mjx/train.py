@@ -9,6 +9,12 @@ phase is decided on device from the shared step counter: no updates before ``see
 ``num_envs * utd`` updates per step. The step counter is shared by all seeds (not
 vmapped), so these branches stay real branches under the seed ``vmap``.
 
+Seeds: seed i of a sweep with base seed B is the run with seed B + i (its own networks,
+optimizer, replay, envs and RNG streams, all derived from ``PRNGKey(B + i)``). With D devices
+the seed axis is split over a 1-D mesh (``shard_map``): each device runs the same vmapped code
+on its S / D seeds, with no communication. A seed that goes non-finite is frozen
+(:class:`gem_mjx.types.SeedHealth`) while the others continue.
+
 The host sees only chunk boundaries: metrics, evaluation, progress, logging.
 """
 
@@ -20,6 +26,9 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 import envs
 from gem_mjx import agent as agent_lib
@@ -28,7 +37,7 @@ from gem_mjx import reanalyze as reanalyze_lib
 from gem_mjx import replay as replay_lib
 from gem_mjx.config import Config, ConfigError
 from gem_mjx.planner import DecentralizedPlanResult
-from gem_mjx.types import SeedCarry, TrainCarry
+from gem_mjx.types import SeedCarry, SeedHealth, TrainCarry
 from gem_mjx.world_model import Model
 
 # Uniform(-1, 1) actions of the seed phase are stored with these first-action moments.
@@ -46,9 +55,12 @@ class Trainer:
     pretrain_updates: int
     scan_steps: int  # scan steps per chunk
     replay_rows: int  # rows per env
-    init: Callable[[int], TrainCarry]  # base seed -> carry on device
+    mesh: Mesh  # 1-D, axis "seeds"
+    health_causes: list[str]  # what SeedHealth.cause indexes: update metric names, then the state (set when traced)
+    init: Callable[[int], TrainCarry]  # base seed -> carry on device (seed axis sharded)
     chunk: Callable[[TrainCarry], tuple[TrainCarry, dict]]  # jitted, carry donated
-    evaluate: Callable[[TrainCarry, Any], jax.Array]  # jitted: (carry, key) -> float[S] mean return
+    evaluate: Callable[[TrainCarry, Any], jax.Array]  # jitted: (carry, eval index) -> float[S] mean return
+    carry_shapes: Callable[..., TrainCarry]  # (replay_rows=...) -> the carry's shapes and dtypes, nothing allocated
 
     @property
     def steps_per_chunk(self) -> int:
@@ -64,8 +76,24 @@ def make_env(cfg: Config):
         raise ConfigError(str(err)) from None
 
 
+def seed_mesh(cfg: Config) -> Mesh:
+    """The 1-D mesh the seed axis is split over: ``train.devices`` local devices (all if none)."""
+    local = jax.local_devices()
+    count = len(local) if cfg.train.devices is None else cfg.train.devices
+    if count > len(local):
+        raise ConfigError(f"train.devices={count} but only {len(local)} {local[0].platform} device(s) are visible")
+    if cfg.train.seeds % count:
+        fits = [s for s in range(count, 4 * count + 1, count)]
+        raise ConfigError(
+            f"train.seeds ({cfg.train.seeds}) must be a multiple of the {count} devices the seeds are split over;"
+            f" choose seeds={' or '.join(map(str, fits[:3]))}, or devices= a divisor of {cfg.train.seeds}"
+        )
+    return Mesh(np.array(local[:count]), ("seeds",))
+
+
 def make_train(cfg: Config, env) -> Trainer:
     num_envs, num_seeds = cfg.env.num_envs, cfg.train.seeds
+    mesh = seed_mesh(cfg)
     horizon, batch_size = cfg.planner.horizon, cfg.replay.batch_size
     obs_dim, action_dim = env.observation_size, env.action_size
     model = agent_lib.model_for(cfg, obs_dim, action_dim)
@@ -81,8 +109,9 @@ def make_train(cfg: Config, env) -> Trainer:
     eval_env = envs.wrap_for_training(env, cfg.train.eval_episodes)
 
     # ------------------------------------------------------------------ init
-    def init_seed(key) -> SeedCarry:
+    def init_seed(key, rows=rows) -> SeedCarry:
         key_agent, key_env, key_run = jax.random.split(key, 3)
+        key_eval = jax.random.fold_in(key, 10_000)
         env_state = train_env.reset(key_env)
         replay = replay_lib.add_first(replay_lib.init_replay(num_envs, rows, obs_dim, action_dim), env_state.obs)
         return SeedCarry(
@@ -91,15 +120,34 @@ def make_train(cfg: Config, env) -> Trainer:
             env_state=env_state,
             plan_mean=jnp.zeros((num_envs, branches, horizon, action_dim)),
             key=key_run,
+            eval_key=key_eval,
+            health=SeedHealth(frozen=jnp.zeros((), bool), step=jnp.full((), -1, jnp.int32),
+                              cause=jnp.full((), -1, jnp.int32)),
         )
 
-    init_seeds = jax.jit(jax.vmap(init_seed))
+    # Seed-axis specs: every SeedCarry leaf is split over "seeds", the shared counters are
+    # replicated; the chunk runs per device on its own seeds (shard_map), with no collectives.
+    seeds_spec = P("seeds")
+    carry_spec = TrainCarry(seeds=seeds_spec, step=P(), updates=P())
+    on_mesh = lambda f, in_specs, out_specs: jax.shard_map(  # noqa: E731
+        f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
+    init_seeds = jax.jit(on_mesh(jax.vmap(init_seed), (seeds_spec,), seeds_spec))
 
-    def init(base_seed: int) -> TrainCarry:
+    def seed_keys(base_seed: int):
         # Seed i of a sweep is the run with seed base + i.
         keys = jnp.stack([jax.random.PRNGKey(base_seed + i) for i in range(num_seeds)])
-        carry = TrainCarry(seeds=init_seeds(keys), step=jnp.zeros((), jnp.int32), updates=jnp.zeros((), jnp.int32))
-        return jax.device_put(carry)  # committed, like the chunk's output: no recompile
+        return jax.device_put(keys, NamedSharding(mesh, seeds_spec))
+
+    def init(base_seed: int) -> TrainCarry:
+        # Committed and replicated, like the chunk's output; two buffers (both are donated).
+        zero = lambda: jax.device_put(jnp.zeros((), jnp.int32), NamedSharding(mesh, P()))  # noqa: E731
+        return TrainCarry(seeds=init_seeds(seed_keys(base_seed)), step=zero(), updates=zero())
+
+    def carry_shapes(replay_rows: int = rows) -> TrainCarry:
+        init = jax.vmap(lambda key: init_seed(key, replay_rows))
+        seeds = jax.eval_shape(init, jax.ShapeDtypeStruct((num_seeds, 2), jnp.uint32))
+        scalar = jax.ShapeDtypeStruct((), jnp.int32)
+        return TrainCarry(seeds=seeds, step=scalar, updates=scalar)
 
     # ------------------------------------------------------------------ one scan step
     def random_plan(key):
@@ -162,6 +210,8 @@ def make_train(cfg: Config, env) -> Trainer:
         )
         n_updates = updates_at(step)
         agent_state, replay, update_sums = run_updates(sc.agent, replay, n_updates, updates_done, key_update)
+        agent_state, env_state, plan_means, key, health = _freeze_if_nonfinite(
+            sc, agent_state, env_state, plan.branch_means, key, update_sums, step)
         done = env_state.done
         out = {
             "episodes": jnp.sum(done),
@@ -174,8 +224,32 @@ def make_train(cfg: Config, env) -> Trainer:
             "selected_bc": jnp.where(planning, jnp.sum(plan.selected), 0),
             "branch_value_sums": jnp.where(planning, jnp.sum(plan.branch_values, axis=0), 0.0),
         }
-        new = SeedCarry(agent=agent_state, replay=replay, env_state=env_state, plan_mean=plan.branch_means, key=key)
+        new = SeedCarry(agent=agent_state, replay=replay, env_state=env_state, plan_mean=plan_means, key=key,
+                        eval_key=sc.eval_key, health=health)
         return new, out
+
+    def _freeze_if_nonfinite(sc, agent_state, env_state, plan_means, key, update_sums, step):
+        """Freeze a seed at its last finite state once an update metric, its parameters or
+        its optimizer state is non-finite. Its replay keeps the (frozen) env's rows: nothing
+        reads them again. Sticky: a frozen seed stays frozen."""
+        names = sorted(update_sums, key=lambda n: (not n.startswith("loss/"), n))  # losses named first
+        finite = [jnp.all(jnp.isfinite(update_sums[n])) for n in names]
+        finite.append(_tree_finite((agent_state.params, agent_state.target_qs, agent_state.scale)))
+        finite.append(_tree_finite(agent_state.opt_state))
+        causes = (*names, "parameters", "optimizer state")
+        if health_causes and tuple(health_causes) != causes:
+            raise AssertionError(f"health causes changed between traces: {health_causes} vs {causes}")
+        health_causes[:] = causes
+        bad = ~jnp.stack(finite)
+        newly = ~sc.health.frozen & jnp.any(bad)
+        frozen = sc.health.frozen | newly
+        health = SeedHealth(frozen=frozen, step=jnp.where(newly, step, sc.health.step),
+                            cause=jnp.where(newly, jnp.argmax(bad).astype(jnp.int32), sc.health.cause))
+        keep = lambda new, old: jax.tree.map(lambda n, o: jnp.where(frozen, o, n), new, old)  # noqa: E731
+        return (keep(agent_state, sc.agent), keep(env_state, sc.env_state), keep(plan_means, sc.plan_mean),
+                keep(key, sc.key), health)
+
+    health_causes: list[str] = []  # filled when the chunk is traced
 
     def updates_at(step):
         """Updates of one scan step that starts at ``step`` (the same for every seed)."""
@@ -216,11 +290,14 @@ def make_train(cfg: Config, env) -> Trainer:
             summary["plan/value_s"] = per_plan(values[:, 0])
             summary["plan/value_bc"] = per_plan(values[:, 1])
             summary["plan/selected_bc_frac"] = per_plan(jnp.sum(outs["selected_bc"], axis=0))
+        health = carry.seeds.health
+        summary.update({"health/frozen": health.frozen, "health/step": health.step, "health/cause": health.cause})
         return carry, summary
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate_seed(sc: SeedCarry, key):
-        key_reset, key_run = jax.random.split(key)
+    def evaluate_seed(sc: SeedCarry, index):
+        # Keys from the seed's own stream: seed i evaluates alike in any sweep.
+        key_reset, key_run = jax.random.split(jax.random.fold_in(sc.eval_key, index))
         state = eval_env.reset(key_reset)
         n = cfg.train.eval_episodes
 
@@ -237,12 +314,20 @@ def make_train(cfg: Config, env) -> Trainer:
         (_, _, ret, _), _ = jax.lax.scan(body, init_carry, jax.random.split(key_run, env.episode_length))
         return jnp.mean(ret)
 
-    def evaluate(carry: TrainCarry, key):
-        keys = jax.random.split(key, num_seeds)
-        return jax.vmap(evaluate_seed)(carry.seeds, keys)
+    def evaluate(seeds: SeedCarry, index):
+        return jax.vmap(evaluate_seed, in_axes=(0, None))(seeds, index)
 
+    evaluate_on_mesh = jax.jit(on_mesh(evaluate, (seeds_spec, P()), seeds_spec))
     return Trainer(
         cfg=cfg, env=env, model=model, discount=discount, seed_steps=seed_steps,
         updates_per_step=updates_per_step, pretrain_updates=pretrain_updates, scan_steps=scan_steps,
-        replay_rows=rows, init=init, chunk=jax.jit(chunk, donate_argnums=0), evaluate=jax.jit(evaluate),
+        replay_rows=rows, mesh=mesh, health_causes=health_causes, init=init,
+        chunk=jax.jit(on_mesh(chunk, (carry_spec,), (carry_spec, seeds_spec)), donate_argnums=0),
+        evaluate=lambda carry, index: evaluate_on_mesh(carry.seeds, jnp.int32(index)),
+        carry_shapes=carry_shapes,
     )
+
+
+def _tree_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)

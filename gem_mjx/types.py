@@ -30,6 +30,16 @@ class AgentState:
 
 
 @struct.dataclass
+class SeedHealth:
+    """Whether a seed diverged. A seed whose update metrics, parameters or optimizer state go
+    non-finite is frozen at its last finite state for the rest of the run."""
+
+    frozen: jax.Array  # bool[]
+    step: jax.Array  # int32[] agent step at which it froze (-1 while healthy)
+    cause: jax.Array  # int32[] index into Trainer.health_causes of the first non-finite value (-1)
+
+
+@struct.dataclass
 class SeedCarry:
     """One seed's share of the training carry (vmapped over seeds)."""
 
@@ -38,6 +48,8 @@ class SeedCarry:
     env_state: EnvState  # batched over num_envs
     plan_mean: jax.Array  # float32[N, branches, H, A] each MPPI branch's last final mean (warm start)
     key: jax.Array  # PRNG key of this seed
+    eval_key: jax.Array  # PRNG key of this seed's evaluations (folded with the evaluation index)
+    health: SeedHealth
 
 
 @struct.dataclass

@@ -1,0 +1,259 @@
+"""``gem-mjx report RUN_DIR ...``: how the field reports results, from run dirs.
+
+Per task: the interquartile mean (IQM: the mean of the middle 50% of seeds, as rliable and
+the paper compute it, ``scipy.stats.trim_mean(x, 0.25)``) of each seed's final evaluation
+return, with a 95% percentile bootstrap confidence interval over seeds. Aggregate, per
+algorithm: the IQM of all its (task, seed) scores with a *stratified* bootstrap CI (seeds
+resampled within each task), over every task except reach ones, whose return range differs
+(the paper does the same). Bootstrap: ``scipy.stats.bootstrap`` (several samples are
+resampled independently: that is the stratification).
+
+Writes ``report.md``, ``learning_curves.png`` (IQM of evaluation returns over env steps with
+a 95% CI band, one line per run dir, one panel per task) and, when any run logged gate
+rates (GEM variants), ``gate_rates.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import yaml
+from scipy import stats
+
+from gem_mjx.config import ConfigError
+
+CONFIDENCE = 0.95
+RESAMPLES = 2000
+
+
+@dataclasses.dataclass
+class Run:
+    """One run dir's evaluation returns (``[seeds, evaluations]``, NaN where missing)."""
+
+    path: Path
+    algo: str
+    task: str
+    seeds: list[int]
+    eval_steps: np.ndarray  # int[T]
+    eval_returns: np.ndarray  # float[S, T]
+    frozen: set[int]  # seeds that went non-finite
+    gate_rates: dict[str, tuple[np.ndarray, np.ndarray]]  # "bc"/"reg" -> (steps int[G], rates float[S, G])
+
+    @property
+    def final_returns(self) -> np.ndarray:
+        """Each seed's last evaluation return (float[S]; NaN if it never evaluated)."""
+        out = np.full(len(self.seeds), np.nan)
+        for i, row in enumerate(self.eval_returns):
+            done = np.flatnonzero(np.isfinite(row))
+            if done.size:
+                out[i] = row[done[-1]]
+        return out
+
+
+def load_run(path: str | Path) -> Run:
+    path = Path(path)
+    metrics, config = path / "metrics.jsonl", path / "config.yaml"
+    if not path.is_dir():
+        raise ConfigError(f"run dir {path} does not exist")
+    if not metrics.is_file() or not config.is_file():
+        raise ConfigError(f"{path} is not a run dir: it needs metrics.jsonl and config.yaml (written by gem-mjx train)")
+    cfg = yaml.safe_load(config.read_text()) or {}
+    algo, task = cfg.get("train", {}).get("algo", "?"), cfg.get("env", {}).get("task", "?")
+    records = []
+    for number, line in enumerate(metrics.read_text().splitlines(), 1):
+        if line.strip():
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                raise ConfigError(f"{metrics}:{number} is not valid JSON (truncated write?)") from None
+    seeds = sorted({r["seed"] for r in records})
+    index = {s: i for i, s in enumerate(seeds)}
+
+    def table(key):
+        rows = [r for r in records if r.get(key) is not None]
+        steps = np.array(sorted({r["step"] for r in rows}), dtype=np.int64)
+        column = {int(s): j for j, s in enumerate(steps)}
+        values = np.full((len(seeds), len(steps)), np.nan)
+        for r in rows:  # a later record of the same (seed, step) wins
+            values[index[r["seed"]], column[r["step"]]] = r[key]
+        return steps, values
+
+    eval_steps, eval_returns = table("eval/return")
+    if eval_steps.size == 0:
+        raise ConfigError(f"{metrics} holds no evaluation returns yet (eval/return)")
+    gate_rates = {}
+    for role in ("bc", "reg"):
+        steps, values = table(f"gate/{role}_rate")
+        if steps.size:
+            gate_rates[role] = (steps, values)
+    frozen = {r["seed"] for r in records if r.get("frozen")}
+    return Run(path, algo, task, seeds, eval_steps, eval_returns, frozen, gate_rates)
+
+
+def iqm(scores, axis=None) -> np.ndarray:
+    return stats.trim_mean(scores, 0.25, axis=axis)
+
+
+def iqm_with_ci(samples: list[np.ndarray], seed: int = 0) -> tuple[float, float, float]:
+    """IQM of the pooled ``samples`` and its percentile bootstrap CI, resampling each sample
+    (task) on its own: a stratified bootstrap. With one score per sample the CI is the point."""
+    samples = [np.asarray(s, np.float64) for s in samples if len(s)]
+    point = float(iqm(np.concatenate(samples)))
+    if all(len(s) < 2 for s in samples):
+        return point, point, point
+
+    def pooled_iqm(*xs, axis):
+        return iqm(np.concatenate(xs, axis=axis), axis=axis)
+
+    result = stats.bootstrap(tuple(samples), pooled_iqm, n_resamples=RESAMPLES, confidence_level=CONFIDENCE,
+                             method="percentile", vectorized=True, random_state=np.random.default_rng(seed))
+    return point, float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def curve(values: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IQM over seeds and its 95% CI at every column of ``values`` ``[S, T]`` (NaNs ignored)."""
+    points, lows, highs = (np.full(values.shape[1], np.nan) for _ in range(3))
+    for t in range(values.shape[1]):
+        column = values[:, t][np.isfinite(values[:, t])]
+        if column.size:
+            points[t], lows[t], highs[t] = iqm_with_ci([column], seed)
+    return points, lows, highs
+
+
+@dataclasses.dataclass
+class Row:
+    algo: str
+    task: str
+    seeds: int
+    frozen: int
+    step: int
+    iqm: float
+    low: float
+    high: float
+
+    def cells(self) -> list[str]:
+        return [self.algo, self.task, str(self.seeds), str(self.frozen), f"{self.step:,}",
+                f"{self.iqm:.1f}", f"[{self.low:.1f}, {self.high:.1f}]"]
+
+
+HEADER = ["algo", "task", "seeds", "frozen", "env steps", "IQM", "95% CI"]
+
+
+def summarize(runs: list[Run], exclude: tuple[str, ...] = ("reach",)) -> tuple[list[Row], list[Row]]:
+    """Per-(algo, task) rows (run dirs of the same pair pool their seeds) and per-algo
+    aggregate rows over tasks whose name does not end in one of ``exclude``."""
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for run in runs:
+        groups.setdefault((run.algo, run.task), []).append(run)
+    per_task, scores = [], {}
+    for (algo, task), members in sorted(groups.items()):
+        final = np.concatenate([r.final_returns for r in members])
+        final = final[np.isfinite(final)]
+        if not final.size:
+            continue
+        point, low, high = iqm_with_ci([final])
+        step = min(int(r.eval_steps[-1]) for r in members)
+        per_task.append(Row(algo, task, final.size, sum(len(r.frozen) for r in members), step, point, low, high))
+        if not task.split("-")[-1] in exclude:
+            scores.setdefault(algo, []).append((task, final, step))
+    aggregate = []
+    for algo, items in sorted(scores.items()):
+        point, low, high = iqm_with_ci([final for _, final, _ in items])
+        frozen = sum(r.frozen for r in per_task if r.algo == algo)
+        aggregate.append(Row(algo, f"{len(items)} tasks", sum(f.size for _, f, _ in items), frozen,
+                             min(s for _, _, s in items), point, low, high))
+    return per_task, aggregate
+
+
+def markdown_table(rows: list[Row]) -> str:
+    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+    return "\n".join(lines + ["| " + " | ".join(r.cells()) + " |" for r in rows])
+
+
+def _panels(tasks: list[str]):
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless: files only
+    import matplotlib.pyplot as plt
+
+    cols = min(3, len(tasks))
+    rows = math.ceil(len(tasks) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
+    for ax in axes.flat[len(tasks):]:
+        ax.set_visible(False)
+    return plt, fig, dict(zip(tasks, axes.flat))
+
+
+def plot_learning_curves(runs: list[Run], path: Path) -> Path:
+    tasks = sorted({r.task for r in runs})
+    plt, fig, axes = _panels(tasks)
+    for run in runs:
+        point, low, high = curve(run.eval_returns)
+        ax = axes[run.task]
+        line, = ax.plot(run.eval_steps, point, label=f"{run.algo} ({run.path.name})")
+        ax.fill_between(run.eval_steps, low, high, color=line.get_color(), alpha=0.25)
+    for task, ax in axes.items():
+        ax.set(title=task, xlabel="env steps", ylabel="eval return (IQM, 95% CI)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_gate_rates(runs: list[Run], path: Path) -> Path | None:
+    gated = [r for r in runs if r.gate_rates]
+    if not gated:
+        return None
+    plt, fig, axes = _panels(sorted({r.task for r in gated}))
+    for run in gated:
+        ax = axes[run.task]
+        color = None
+        for role, style in (("bc", "-"), ("reg", "--")):
+            if role in run.gate_rates:
+                steps, rates = run.gate_rates[role]
+                point, low, high = curve(rates)
+                line, = ax.plot(steps, point, style, color=color, label=f"{role} gate, {run.path.name}")
+                color = line.get_color()
+                ax.fill_between(steps, low, high, color=color, alpha=0.2)
+    for task, ax in axes.items():
+        ax.set(title=task, xlabel="env steps", ylabel="gate pass rate (IQM over seeds)", ylim=(0, 1))
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("reach",), echo=print) -> dict:
+    """Write the report of ``run_dirs`` into ``out``; return its parts."""
+    if not run_dirs:
+        raise ConfigError("report needs at least one RUN_DIR")
+    runs = [load_run(d) for d in run_dirs]
+    per_task, aggregate = summarize(runs, tuple(exclude))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    curves = plot_learning_curves(runs, out / "learning_curves.png")
+    gates = plot_gate_rates(runs, out / "gate_rates.png")
+    excluded = ", ".join(exclude) if exclude else "none"
+    text = [
+        "# Results", "",
+        f"Final evaluation return per seed; IQM with {CONFIDENCE:.0%} percentile bootstrap CI"
+        f" ({RESAMPLES} resamples). Run dirs: " + ", ".join(f"`{r.path}`" for r in runs), "",
+        "## Per task", "", markdown_table(per_task), "",
+        f"## Aggregate (stratified bootstrap over tasks; excluded: {excluded})", "", markdown_table(aggregate), "",
+        "## Learning curves", "", f"![learning curves]({curves.name})", "",
+    ]
+    if gates is not None:
+        text += ["## Gate pass rates", "", f"![gate rates]({gates.name})", ""]
+    (out / "report.md").write_text("\n".join(text))
+    echo(markdown_table(per_task))
+    if aggregate:
+        echo(f"aggregate (excluded: {excluded}):")
+        echo(markdown_table(aggregate))
+    echo(f"wrote {out / 'report.md'}, {curves}" + (f", {gates}" if gates else ""))
+    return {"runs": runs, "per_task": per_task, "aggregate": aggregate, "curves": curves, "gates": gates}

@@ -1,0 +1,132 @@
+"""`gem-mjx report`: IQM and stratified bootstrap CIs against a direct numpy computation on
+synthetic run dirs, the markdown and PNG files, and bad input."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from gem_mjx import cli, report
+from gem_mjx.config import ConfigError
+
+
+def _write_run(path, algo, task, finals, steps=(1000, 2000, 3000), gates=False, frozen=()):
+    """A run dir as `gem-mjx train` writes it: eval returns rising linearly to ``finals``."""
+    path.mkdir(parents=True)
+    (path / "config.yaml").write_text(yaml.safe_dump({"train": {"algo": algo}, "env": {"task": task}}))
+    lines = []
+    for i, final in enumerate(finals):
+        for j, step in enumerate(steps):
+            record = {"step": step, "seed": i, "wall_s": 1.0, "loss/value": 0.5,
+                      "eval/return": final * (j + 1) / len(steps)}
+            if gates:
+                record.update({"gate/bc_rate": 0.5 / (j + 1), "gate/reg_rate": 0.6 / (j + 1)})
+            if i in frozen and j > 0:
+                record.update({"frozen": True, "loss/value": None})
+            lines.append(json.dumps(record))
+            lines.append(json.dumps({"step": step, "seed": i, "wall_s": 1.0, "train/return": 1.0}))  # no eval
+    (path / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _iqm_direct(x):
+    x = np.sort(np.asarray(x, np.float64))
+    cut = int(np.floor(0.25 * x.size))
+    return x[cut:x.size - cut].mean()
+
+
+def _stratified_ci_direct(samples, resamples=20000, seed=1):
+    rng = np.random.default_rng(seed)
+    stats = []
+    for _ in range(resamples):
+        pooled = np.concatenate([rng.choice(s, size=len(s), replace=True) for s in samples])
+        stats.append(_iqm_direct(pooled))
+    return np.percentile(stats, [2.5, 97.5])
+
+
+def test_iqm_matches_the_middle_half_mean():
+    rng = np.random.default_rng(0)
+    for n in (4, 5, 8, 10, 13):
+        x = rng.normal(size=n) * 100
+        np.testing.assert_allclose(report.iqm(x), _iqm_direct(x), rtol=1e-12)
+
+
+def test_report_numbers_match_a_direct_computation(tmp_path):
+    rng = np.random.default_rng(3)
+    walk, stand, reach = rng.normal(600, 80, 8), rng.normal(300, 40, 8), rng.normal(20, 5, 8)
+    runs = [_write_run(tmp_path / "walk", "gem", "h1hand-walk", walk, gates=True),
+            _write_run(tmp_path / "stand_a", "gem", "h1hand-stand", stand[:5], frozen=(2,)),
+            _write_run(tmp_path / "stand_b", "gem", "h1hand-stand", stand[5:]),
+            _write_run(tmp_path / "reach", "gem", "h1hand-reach", reach)]
+    out = report.report(runs, out=tmp_path / "report", echo=lambda *_: None)
+    rows = {r.task: r for r in out["per_task"]}
+    assert set(rows) == {"h1hand-walk", "h1hand-stand", "h1hand-reach"}
+    # Per task: run dirs of the same (algo, task) pool their seeds.
+    assert rows["h1hand-stand"].seeds == 8 and rows["h1hand-stand"].frozen == 1
+    for task, x in (("h1hand-walk", walk), ("h1hand-stand", stand), ("h1hand-reach", reach)):
+        row = rows[task]
+        np.testing.assert_allclose(row.iqm, _iqm_direct(x), rtol=1e-9)
+        low, high = _stratified_ci_direct([x])
+        spread = high - low
+        assert abs(row.low - low) < 0.1 * spread and abs(row.high - high) < 0.1 * spread, (task, row, low, high)
+        assert row.low <= row.iqm <= row.high and row.step == 3000
+    # Aggregate: reach left out (its return range differs); stratified over walk and stand.
+    (agg,) = out["aggregate"]
+    assert agg.task == "2 tasks" and agg.seeds == 16
+    np.testing.assert_allclose(agg.iqm, _iqm_direct(np.concatenate([walk, stand])), rtol=1e-9)
+    low, high = _stratified_ci_direct([walk, stand])
+    assert abs(agg.low - low) < 0.1 * (high - low) and abs(agg.high - high) < 0.1 * (high - low), (agg, low, high)
+    # The stratified CI is narrower than resampling the pooled scores would be (walk and stand
+    # differ): resampling within tasks keeps the 8 + 8 split fixed.
+    pooled = _stratified_ci_direct([np.concatenate([walk, stand])])
+    assert high - low < pooled[1] - pooled[0]
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert f"{rows['h1hand-walk'].iqm:.1f}" in text and "excluded: reach" in text and "gate_rates.png" in text
+
+
+def test_plots_are_written_and_not_blank(tmp_path):
+    runs = [_write_run(tmp_path / "a", "gem", "humanoid-walk", [100, 200, 300, 400], gates=True),
+            _write_run(tmp_path / "b", "tdmpc2", "humanoid-walk", [50, 80, 120, 160])]
+    out = report.report(runs, out=tmp_path / "r", echo=lambda *_: None)
+    import matplotlib.image as mpimg
+
+    for path in (out["curves"], out["gates"]):
+        image = mpimg.imread(path)
+        assert image.shape[0] > 200 and image.shape[1] > 300
+        ink = (image[..., :3].mean(axis=-1) < 0.9).mean()  # fraction of non-white pixels
+        assert 0.01 < ink < 0.6, (path, ink)
+    # The curve goes through the IQM of each evaluation: 1/3, 2/3 and 3/3 of the finals.
+    point, low, high = report.curve(report.load_run(runs[0]).eval_returns)
+    np.testing.assert_allclose(point, [_iqm_direct([100, 200, 300, 400]) * f for f in (1 / 3, 2 / 3, 1)], rtol=1e-9)
+    assert (low <= point).all() and (point <= high).all()
+
+
+def test_runs_without_gate_rates_get_no_gate_plot(tmp_path):
+    runs = [_write_run(tmp_path / "t", "tdmpc2", "cartpole-swingup", [800, 820])]
+    assert report.report(runs, out=tmp_path / "r", echo=lambda *_: None)["gates"] is None
+    assert not (tmp_path / "r" / "gate_rates.png").exists()
+
+
+def test_bad_run_dirs_give_one_line_errors(tmp_path, capsys):
+    assert cli.main(["report", str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gem-mjx: error: run dir") and "does not exist" in err and err.count("\n") == 1
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ConfigError, match="needs metrics.jsonl and config.yaml"):
+        report.load_run(tmp_path / "empty")
+    run = _write_run(tmp_path / "trunc", "gem", "humanoid-walk", [1.0, 2.0])
+    with (run / "metrics.jsonl").open("a") as f:
+        f.write('{"step": 4000, "seed"')
+    with pytest.raises(ConfigError, match=r"metrics.jsonl:\d+ is not valid JSON"):
+        report.load_run(run)
+    assert cli.main(["report", str(tmp_path / "empty"), "colour=red"]) == 2
+    assert "unknown report option 'colour'" in capsys.readouterr().err
+
+
+def test_report_command_prints_the_table(tmp_path, capsys):
+    run = _write_run(tmp_path / "run", "gem", "humanoid-walk", [10.0, 20.0, 30.0, 40.0])
+    assert cli.main(["report", str(run), f"out={tmp_path / 'out'}"]) == 0
+    printed = capsys.readouterr().out
+    assert "| gem | humanoid-walk | 4 | 0 | 3,000 | 25.0 |" in printed
+    assert (tmp_path / "out" / "report.md").exists() and (tmp_path / "out" / "learning_curves.png").exists()
