@@ -7,6 +7,7 @@
     gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 ...]
     gem-mjx bench train algo=tdmpc2 task=NAME num_envs=N seeds=S [chunks=3 ...]
     gem-mjx report RUN_DIR [RUN_DIR ...] [out=DIR exclude=reach]
+    gem-mjx record RUN_DIR [episodes=1 seed=I out=FILE.rrd] | --from-npz FILE.npz [out=FILE.rrd]
 
 Errors in arguments print one line ``gem-mjx: error: ...`` and exit with status 2.
 """
@@ -78,6 +79,32 @@ def _cmd_report(args) -> int:
             dirs.append(item)
     exclude = () if options["exclude"] in ("", "none") else tuple(options["exclude"].split(","))
     report.report(dirs, out=options["out"], exclude=exclude)
+    return 0
+
+
+_RECORD_KEYS = {"episodes": int, "seed": int, "out": str}
+
+
+def _cmd_record(args) -> int:
+    from gem_mjx import record
+
+    dirs, options = [], {}
+    for item in args.items:
+        key, sep, value = item.partition("=")
+        if sep and key in _RECORD_KEYS:
+            options[key] = config_lib.parse_value(key, value, _RECORD_KEYS[key])
+        elif sep:
+            raise ConfigError(f"unknown record option '{key}'; valid: episodes=N, seed=I, out=FILE.rrd")
+        else:
+            dirs.append(item)
+    if args.from_npz:
+        if dirs or set(options) - {"out"}:
+            raise ConfigError("--from-npz takes only out=FILE.rrd")
+        record.from_npz(args.from_npz, options.get("out"))
+        return 0
+    if len(dirs) != 1:
+        raise ConfigError(f"record needs exactly one RUN_DIR (or --from-npz FILE.npz), got {len(dirs)}")
+    record.record_run(dirs[0], **options)
     return 0
 
 
@@ -200,6 +227,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("items", nargs="+", metavar="RUN_DIR|key=value")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser(
+        "record",
+        help="evaluation episodes of a run as a Rerun recording (.rrd; .npz without rerun-sdk)",
+        description="gem-mjx record RUN_DIR [episodes=1 seed=I out=FILE.rrd] plays evaluation episodes of the"
+        " run's agent on device and writes them with the run's training curves; gem-mjx record --from-npz"
+        " FILE.npz [out=FILE.rrd] converts arrays saved where rerun-sdk was missing",
+    )
+    p.add_argument("items", nargs="*", metavar="RUN_DIR|key=value")
+    p.add_argument("--from-npz", metavar="FILE.npz", help="convert saved rollout arrays into a .rrd")
+    p.set_defaults(func=_cmd_record)
     return parser
 
 

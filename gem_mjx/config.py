@@ -189,6 +189,8 @@ class LoggingConfig:
     run_dir: str | None = None
     log_every: int = 1_000
     progress: bool = True
+    # At every evaluation, one episode of the first seed as a Rerun recording in
+    # RUN_DIR/recordings (an .npz where rerun-sdk is missing: see gem-mjx record --from-npz).
     record: bool = False
 
 

@@ -179,6 +179,21 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
         evaluations += 1
         return np.asarray(jax.device_get(trainer.evaluate(carry, evaluations - 1)))
 
+    recorder = None
+
+    def record_evaluation(step):
+        """record=true: one evaluation episode of the first seed, with the curves so far."""
+        nonlocal recorder
+        from gem_mjx import record as record_lib
+        from gem_mjx import rollout as rollout_lib
+        from viz.rerun_log import read_metrics
+
+        recorder = recorder or rollout_lib.make_recorder(trainer, 1)
+        rollout = rollout_lib.record_rollout(trainer, carry, 0, 1, jax.random.PRNGKey(cfg.train.seed + 30_000 + step),
+                                             f"seed {cfg.train.seed} at step {step}", recorder)
+        record_lib.write(rollout, run_dir / "recordings" / f"eval_step{step:09d}.rrd", read_metrics(run_dir), echo,
+                         trainer.env.mj_model)
+
     def note_frozen(summary):
         for seed in map(int, np.flatnonzero(summary["health/frozen"])):
             if seed not in frozen:
@@ -219,6 +234,8 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
                 while next_eval <= step:
                     next_eval += cfg.train.eval_every
             wall = write(step, summary, eval_returns)
+            if eval_returns is not None and cfg.logging.record:
+                record_evaluation(step)
             bar.update(step, wall, last_eval)
             if index == 0:
                 first_chunk_done = time.perf_counter()
