@@ -1,1 +1,1 @@
-"""Rerun recordings and plots. Only this package imports rerun or matplotlib, lazily."""
+"""Rerun recordings. Only this package imports rerun (lazily: training never needs it)."""
