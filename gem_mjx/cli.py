@@ -65,38 +65,36 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _split_items(items, keys: dict, command: str, valid: str) -> tuple[list[str], dict]:
+    """Positional paths and typed ``key=value`` options of ``report``/``record``."""
+    paths, options = [], {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            paths.append(item)
+        elif key in keys:
+            options[key] = config_lib.parse_value(key, value, keys[key])
+        else:
+            raise ConfigError(f"unknown {command} option '{key}'; valid: {valid}")
+    return paths, options
+
+
 def _cmd_report(args) -> int:
     from gem_mjx import report
 
-    dirs, options = [], {"out": "report", "exclude": "reach"}
-    for item in args.items:
-        key, sep, value = item.partition("=")
-        if sep and key in options:
-            options[key] = value
-        elif sep:
-            raise ConfigError(f"unknown report option '{key}'; valid: out=DIR, exclude=SUFFIX[,SUFFIX] (or none)")
-        else:
-            dirs.append(item)
-    exclude = () if options["exclude"] in ("", "none") else tuple(options["exclude"].split(","))
-    report.report(dirs, out=options["out"], exclude=exclude)
+    dirs, options = _split_items(args.items, {"out": str, "exclude": str}, "report",
+                                 "out=DIR, exclude=SUFFIX[,SUFFIX] (or none)")
+    exclude = options.get("exclude", "reach")
+    exclude = () if exclude in ("", "none") else tuple(exclude.split(","))
+    report.report(dirs, out=options.get("out", "report"), exclude=exclude)
     return 0
-
-
-_RECORD_KEYS = {"episodes": int, "seed": int, "out": str}
 
 
 def _cmd_record(args) -> int:
     from gem_mjx import record
 
-    dirs, options = [], {}
-    for item in args.items:
-        key, sep, value = item.partition("=")
-        if sep and key in _RECORD_KEYS:
-            options[key] = config_lib.parse_value(key, value, _RECORD_KEYS[key])
-        elif sep:
-            raise ConfigError(f"unknown record option '{key}'; valid: episodes=N, seed=I, out=FILE.rrd")
-        else:
-            dirs.append(item)
+    dirs, options = _split_items(args.items, {"episodes": int, "seed": int, "out": str}, "record",
+                                 "episodes=N, seed=I, out=FILE.rrd")
     if args.from_npz:
         if dirs or set(options) - {"out"}:
             raise ConfigError("--from-npz takes only out=FILE.rrd")
