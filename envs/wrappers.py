@@ -95,6 +95,11 @@ class AutoResetWrapper(Wrapper):
     ``truncated`` are those of the step just taken; ``obs``, ``data`` and the rest of
     ``info`` already belong to the new episode where ``done``. ``final_obs`` keeps the
     observation the step reached.
+
+    A step whose physics went non-finite (observation, reward, qpos or qvel) is reset like
+    a done one and flagged ``info["nonfinite"]``; its reward and reward terms read 0 and its
+    ``final_obs`` is the fresh episode's, so nothing non-finite leaves the wrapper (the
+    trainer keeps the transition out of the replay buffer).
     """
 
     _KEEP = ("terminated", "truncated")
@@ -107,14 +112,17 @@ class AutoResetWrapper(Wrapper):
         info["final_obs"] = state.obs
         info["final_return"] = jnp.zeros((), jnp.float32)
         info["final_steps"] = jnp.zeros((), jnp.int32)
+        info["nonfinite"] = jnp.zeros((), jnp.bool_)
         return state.replace(info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
         key, reset_key = jax.random.split(state.info["rng"])
-        inner_info = {k: v for k, v in state.info.items() if k not in ("rng", "final_obs", "final_return", "final_steps")}
+        inner_info = {k: v for k, v in state.info.items()
+                      if k not in ("rng", "final_obs", "final_return", "final_steps", "nonfinite")}
         stepped = self.env.step(state.replace(info=inner_info), action)
         fresh = self.env.reset(reset_key)
-        done = stepped.done
+        nonfinite = ~_finite(stepped)
+        done = stepped.done | nonfinite
 
         def pick(new, old):
             return jnp.where(done, new, old)
@@ -123,10 +131,19 @@ class AutoResetWrapper(Wrapper):
         obs = pick(fresh.obs, stepped.obs)
         info = {k: pick(fresh.info[k], v) if k not in self._KEEP else v for k, v in stepped.info.items()}
         info["rng"] = key
-        info["final_obs"] = stepped.obs
-        info["final_return"] = stepped.info["episode_return"]
+        info["final_obs"] = jnp.where(nonfinite, fresh.obs, stepped.obs)
+        info["final_return"] = jnp.where(nonfinite, 0.0, stepped.info["episode_return"])
         info["final_steps"] = stepped.info["steps"]
-        return stepped.replace(data=data, obs=obs, info=info)
+        info["nonfinite"] = nonfinite
+        zero = lambda x: jnp.where(nonfinite, jnp.zeros_like(x), x)  # noqa: E731
+        return stepped.replace(data=data, obs=obs, info=info, done=done, reward=zero(stepped.reward),
+                               metrics={k: zero(v) for k, v in stepped.metrics.items()})
+
+
+def _finite(state: State) -> jax.Array:
+    """Whether the step's observation, reward and (MJX) positions and velocities are finite."""
+    parts = [state.obs, state.reward] + [getattr(state.data, f) for f in ("qpos", "qvel") if hasattr(state.data, f)]
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(p)) for p in parts]))
 
 
 class VmapWrapper(Wrapper):

@@ -4,6 +4,7 @@
     gem-mjx algos                       list algorithm variants
     gem-mjx config [key=value ...]      print the fully resolved config
     gem-mjx train  [key=value ...]      run a training job
+    gem-mjx train  resume=RUN_DIR [resume_step=N steps=N ...]   continue it from a checkpoint
     gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 ...]
     gem-mjx bench train algo=tdmpc2 task=NAME num_envs=N seeds=S [chunks=3 ...]
     gem-mjx report RUN_DIR [RUN_DIR ...] [out=DIR exclude=reach]
@@ -52,17 +53,35 @@ def _cmd_config(args) -> int:
 
 
 def _cmd_train(args) -> int:
-    cfg = config_lib.validate(config_lib.load(args.overrides))
+    from gem_mjx import run
+
+    resume, resume_step, overwrite, rest = None, None, False, []
+    for key, raw in config_lib.parse_overrides(args.overrides):
+        if key == "resume":
+            resume = raw
+        elif key == "resume_step":
+            resume_step = config_lib.parse_value("resume_step", raw, int)
+        elif key == "overwrite":
+            overwrite = config_lib.parse_value("overwrite", raw, bool)
+        else:
+            rest.append(f"{key}={raw}")
+    if resume is not None and overwrite:
+        raise ConfigError("resume= and overwrite=true exclude each other")
+    if resume_step is not None and resume is None:
+        raise ConfigError("resume_step= needs resume=RUN_DIR")
+    cfg = run.resume_config(resume, rest) if resume is not None else config_lib.load(rest)
+    cfg = config_lib.validate(cfg)
     available = config_lib.algo_config_names()
     if cfg.train.algo not in available:
         raise ConfigError(
             f"algo '{cfg.train.algo}' is not available in this version of gem-mjx; available algos: "
             + ", ".join(available)
         )
-    from gem_mjx import run
-
-    run.train(cfg)
-    return 0
+    try:
+        result = run.train(cfg, resume=resume, resume_step=resume_step, overwrite=overwrite)
+    except KeyboardInterrupt:  # a second Ctrl-C: run.train said which checkpoint is intact
+        return 130
+    return 1 if result.failed else 0
 
 
 def _split_items(items, keys: dict, command: str, valid: str) -> tuple[list[str], dict]:

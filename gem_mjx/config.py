@@ -195,6 +195,18 @@ class LoggingConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class CheckpointConfig:
+    """Orbax checkpoints of the whole train carry (see gem_mjx/checkpoint.py)."""
+
+    # Env steps per seed between checkpoints (0: only at the end and when stopped).
+    checkpoint_every: int = 100_000
+    # Checkpoints kept (the oldest are deleted).
+    keep: int = 3
+    # Include the replay buffer: needed for an exact resume, and usually the largest part.
+    save_replay: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     """The whole resolved configuration of one run."""
 
@@ -207,6 +219,7 @@ class Config:
     gating: GatingConfig = GatingConfig()
     train: TrainConfig = TrainConfig()
     logging: LoggingConfig = LoggingConfig()
+    checkpoint: CheckpointConfig = CheckpointConfig()
     # Name of the preset that was applied, kept so that config.yaml says how it was made.
     preset: str | None = None
 
@@ -573,6 +586,14 @@ def validate(cfg: Config) -> Config:
     for key, value in positive.items():
         if value <= 0:
             raise ConfigError(f"{key} must be a positive integer, got {value}")
+    if cfg.checkpoint.checkpoint_every < 0:
+        raise ConfigError(f"checkpoint.checkpoint_every must be 0 (only at the end) or a positive number of env"
+                          f" steps, got {cfg.checkpoint.checkpoint_every}")
+    if cfg.checkpoint.keep <= 0:
+        raise ConfigError(f"checkpoint.keep must be a positive integer, got {cfg.checkpoint.keep}")
+    if cfg.replay.batch_size > cfg.replay.capacity:
+        raise ConfigError(f"replay.batch_size ({cfg.replay.batch_size}) must not exceed replay.capacity"
+                          f" ({cfg.replay.capacity})")
     for key in ("env.episode_length", "env.action_repeat", "train.seed_steps", "train.devices"):
         section, name = key.split(".")
         value = getattr(getattr(cfg, section), name)

@@ -89,5 +89,21 @@ def record_run(run_dir: str | Path, episodes: int = 1, seed: int | None = None, 
 
 
 def _agent(trainer, run_dir: Path, seed: int):
-    """The agent to play: a fresh one, labeled as such, until the run has checkpoints."""
-    return trainer.init(seed), f"untrained agent (no checkpoint in {run_dir})"
+    """The agent of ``seed`` from the run's latest checkpoint, or a fresh one, labeled so."""
+    from gem_mjx import checkpoint as checkpoint_lib
+    from gem_mjx import train as train_lib
+
+    steps = checkpoint_lib.steps_on_disk(run_dir)
+    if not steps:
+        return trainer.init(seed), f"untrained agent (no checkpoint in {run_dir})"
+    # Restore the whole sweep as saved (its shapes), then take this seed out of it.
+    cfg = config_lib.load_file(run_dir / "config.yaml")
+    cfg = config_lib.apply_mapping(cfg, {"train": {"devices": 1}, "checkpoint": {"save_replay": False}}, source="record")
+    sweep = train_lib.make_train(cfg, train_lib.make_env(cfg))
+    saved = checkpoint_lib.Checkpoints(run_dir, sweep, cfg.checkpoint.keep, save_replay=False)
+    carry, _ = saved.restore(steps[-1], fresh_replay=lambda: None)
+    saved.close()
+    index = seed - cfg.train.seed
+    one = trainer.init(seed)
+    played = jax.tree.map(lambda x: x[index:index + 1], carry.seeds.replace(replay=None))
+    return one.replace(seeds=played.replace(replay=one.seeds.replay)), f"checkpoint step {steps[-1]}"

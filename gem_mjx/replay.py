@@ -84,8 +84,10 @@ def init_replay(num_envs: int, rows: int, obs_dim: int, action_dim: int) -> Repl
 
 
 def _write(state: ReplayState, slot, row: dict) -> ReplayState:
+    """Write ``row`` at ``slot`` of every env; a slot of ``rows`` (out of range) writes nothing."""
     envs = jnp.arange(state.written.shape[0])
-    return state.replace(**{name: getattr(state, name).at[envs, slot].set(value) for name, value in row.items()})
+    return state.replace(**{name: getattr(state, name).at[envs, slot].set(value, mode="drop")
+                            for name, value in row.items()})
 
 
 def _episode_start_row(obs, action_dim: int) -> dict:
@@ -103,7 +105,7 @@ def add_first(state: ReplayState, obs) -> ReplayState:
 
 
 def add_step(state: ReplayState, *, reached_obs, action, reward, terminated, truncated, plan_mean, plan_std,
-             planned, done, next_obs) -> ReplayState:
+             planned, done, next_obs, stored=None) -> ReplayState:
     """Append one agent step of all envs.
 
     Args:
@@ -111,10 +113,13 @@ def add_step(state: ReplayState, *, reached_obs, action, reward, terminated, tru
         action, plan_mean, plan_std: float[N, A]; reward float[N]; terminated, truncated,
             done: bool[N]; planned: bool[] or bool[N], whether the planner chose ``action``.
         next_obs: float[N, obs] observation the envs continue from (the reset one where done).
+        stored: bool[N] or None (all): where false the step is left out (its physics went
+            non-finite) and only the next episode's first row is written.
     """
     n, a = action.shape
-    first_slot = state.written % state.rows
-    reset_slot = jnp.where(done, state.written + 1, state.written) % state.rows
+    stored = jnp.ones(n, bool) if stored is None else stored
+    first_slot = jnp.where(stored, state.written % state.rows, state.rows)  # out of range: not written
+    reset_slot = jnp.where(done & stored, state.written + 1, state.written) % state.rows
     reset_row = _episode_start_row(next_obs, a)
     step_row = {
         "obs": reached_obs, "action": action, "reward": reward, "terminated": terminated, "truncated": truncated,
@@ -124,7 +129,7 @@ def add_step(state: ReplayState, *, reached_obs, action, reward, terminated, tru
     # Where not done, the reset row lands on the step row's slot and is overwritten next.
     state = _write(state, reset_slot, reset_row)
     state = _write(state, first_slot, step_row)
-    return state.replace(written=state.written + 1 + done.astype(jnp.int32))
+    return state.replace(written=state.written + jnp.where(stored, 1 + done.astype(jnp.int32), 1))
 
 
 def sample(state: ReplayState, key, batch_size: int, horizon: int) -> Batch:

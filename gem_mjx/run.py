@@ -10,7 +10,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import resource
+import shutil
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -18,6 +21,7 @@ import jax
 import numpy as np
 
 from gem_mjx import agent as agent_lib
+from gem_mjx import checkpoint as checkpoint_lib
 from gem_mjx import config as config_lib
 from gem_mjx import replay as replay_lib
 from gem_mjx.config import Config, ConfigError
@@ -30,17 +34,65 @@ def default_run_dir(cfg: Config) -> Path:
     return Path("runs") / f"{cfg.train.algo}-{cfg.env.task}-{stamp}"
 
 
-def prepare_run_dir(cfg: Config) -> Path:
-    """Create the run dir and write ``config.yaml``; refuse to reuse a non-empty one."""
+def prepare_run_dir(cfg: Config, overwrite: bool = False) -> Path:
+    """Create the run dir and write ``config.yaml``; refuse to reuse a non-empty one unless
+    ``overwrite`` (then its old contents are deleted)."""
     run_dir = Path(cfg.logging.run_dir) if cfg.logging.run_dir else default_run_dir(cfg)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"cannot create run dir {run_dir}: a file of that name exists")
     if run_dir.exists() and any(run_dir.iterdir()):
-        raise ConfigError(f"run dir {run_dir} already exists and is not empty; choose another run_dir")
+        if not overwrite:
+            raise ConfigError(f"run dir {run_dir} already exists and is not empty; continue it with"
+                              f" resume={run_dir}, replace it with overwrite=true, or choose another run_dir")
+        shutil.rmtree(run_dir)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
+        config_lib.save(cfg, run_dir / "config.yaml")
     except OSError as err:
-        raise ConfigError(f"cannot create run dir {run_dir}: {err.strerror}") from None
-    config_lib.save(cfg, run_dir / "config.yaml")
+        raise ConfigError(f"cannot create run dir {run_dir}: {err.strerror or err}") from None
     return run_dir
+
+
+# Config keys a resume may change: they do not touch the saved state or the computation.
+SAFE_RESUME_KEYS = ("train.steps", "train.eval_every", "logging.progress", "logging.record", "logging.run_dir",
+                    "checkpoint.checkpoint_every", "checkpoint.keep")
+
+
+def resume_config(run_dir: str | Path, overrides: list[str]) -> Config:
+    """The saved config of ``run_dir`` with ``overrides``; refuse changes outside
+    :data:`SAFE_RESUME_KEYS`, naming every differing key."""
+    run_dir = Path(run_dir)
+    saved_path = run_dir / "config.yaml"
+    if not saved_path.is_file():
+        raise ConfigError(f"resume={run_dir}: no config.yaml there (not a run dir)")
+    saved = config_lib.load_file(saved_path)
+    cfg = config_lib.load([f"config={saved_path}", *overrides, f"run_dir={run_dir}"])
+    flat = lambda c: {f"{s}.{k}": v for s, fields in config_lib.to_dict(c).items() if isinstance(fields, dict)  # noqa: E731
+                      for k, v in fields.items()}
+    before, after = flat(saved), flat(cfg)
+    unsafe = sorted(k for k in after if before.get(k) != after[k] and k not in SAFE_RESUME_KEYS)
+    if unsafe:
+        raise ConfigError(f"resume={run_dir}: {', '.join(unsafe)} differ from its config.yaml; only"
+                          f" {', '.join(SAFE_RESUME_KEYS)} are safe to change on resume")
+    return cfg
+
+
+def check_disk(trainer: Trainer, run_dir: Path, echo=print) -> None:
+    """Refuse a run whose checkpoints (keep + 1 while one is written) would not fit the disk."""
+    cfg = trainer.cfg
+    parts = estimate_memory(trainer)
+    per_checkpoint = (parts["networks + optimizer"] + parts["envs + warm starts"]
+                      + (parts["replay"] if cfg.checkpoint.save_replay else 0)) * cfg.train.seeds
+    need = per_checkpoint * (cfg.checkpoint.keep + 1)
+    probe = run_dir.absolute()
+    while not probe.exists():
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    gib = lambda b: f"{b / 2**30:.2f} GiB"  # noqa: E731
+    if need > free:
+        raise ConfigError(f"checkpoints need about {gib(need)} ({cfg.checkpoint.keep} + 1 of {gib(per_checkpoint)})"
+                          f" but {gib(free)} is free on {probe}; lower checkpoint.keep, set"
+                          " checkpoint.save_replay=false, or free space")
 
 
 def device_memory_bytes() -> tuple[str, int | None]:
@@ -116,6 +168,7 @@ class _StopFlag:
             signal.signal(signal.SIGINT, signal.default_int_handler)
             raise KeyboardInterrupt
         self.requested = True
+        print("stop requested: finishing this chunk, then a checkpoint (Ctrl-C again aborts)", file=sys.stderr, flush=True)
 
     def __exit__(self, *exc):
         for s, handler in self._previous.items():
@@ -138,10 +191,13 @@ class TrainResult:
     trainer: Trainer
     carry: TrainCarry
     frozen: dict  # seed index -> {"step", "cause"} of each seed that went non-finite
+    failed: bool = False  # stopped because a checkpoint could not be written
 
 
-def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, prepare_carry=None) -> TrainResult:
-    """Run the job of ``cfg``.
+def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, prepare_carry=None,
+          resume: str | Path | None = None, resume_step: int | None = None, overwrite: bool = False) -> TrainResult:
+    """Run the job of ``cfg``, or continue the one in ``resume`` (see :func:`resume_config`)
+    from its latest checkpoint (or ``resume_step``).
 
     Args:
         echo: where one-line messages go.
@@ -149,6 +205,7 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
         on_chunk: optional ``f(chunk_index)`` called after each chunk is logged.
         prepare_carry: optional ``f(carry) -> carry`` applied once after init (the tests
             inject faults with it).
+        overwrite: replace a non-empty run dir instead of refusing.
     """
     config_lib.validate(cfg)
     env = make_env(cfg)
@@ -157,7 +214,19 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
              "`gem-mjx train preset=cpu` trains a tiny model in minutes.")
     trainer = make_train(cfg, env)
     check_memory_fits(trainer, echo)
-    run_dir = prepare_run_dir(cfg)
+    if resume is not None:
+        run_dir = Path(resume)
+        on_disk = checkpoint_lib.steps_on_disk(run_dir)
+        if not on_disk:
+            raise ConfigError(f"resume={run_dir}: it has no checkpoint; start it again with overwrite=true")
+        start_step = on_disk[-1] if resume_step is None else resume_step
+        if start_step not in on_disk:
+            raise ConfigError(f"resume_step={start_step}: {run_dir} has checkpoints at steps {on_disk}")
+        check_disk(trainer, run_dir, echo)
+    else:
+        check_disk(trainer, Path(cfg.logging.run_dir) if cfg.logging.run_dir else Path("runs"), echo)
+        run_dir = prepare_run_dir(cfg, overwrite)
+    checkpoints = checkpoint_lib.Checkpoints(run_dir, trainer, cfg.checkpoint.keep, cfg.checkpoint.save_replay)
     num_envs, steps_per_chunk = cfg.env.num_envs, trainer.steps_per_chunk
     chunks = max(1, -(-cfg.train.steps // steps_per_chunk))
     if chunks * steps_per_chunk != cfg.train.steps:
@@ -165,15 +234,26 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
     echo(f"run dir: {run_dir}  |  {cfg.train.algo} on {cfg.env.task}, {cfg.train.seeds} seed(s) x {num_envs} envs,"
          f" {chunks * steps_per_chunk} steps per seed, seed phase {trainer.seed_steps} steps")
     show_progress = cfg.logging.progress if progress is None else progress
-    carry = trainer.init(cfg.train.seed)
-    if prepare_carry is not None:
-        carry = prepare_carry(carry)
-    evaluations = 0
     frozen: dict[int, dict] = {}  # seed index -> {"step", "cause"}
+    evaluations, next_eval, wall_before, step = 0, cfg.train.eval_every, 0.0, 0
+    if resume is not None:
+        carry, host = checkpoints.restore(start_step, fresh_replay=lambda: trainer.init(cfg.train.seed).seeds.replay)
+        step, evaluations, next_eval, wall_before = host["step"], host["evaluations"], host["next_eval"], host["wall_s"]
+        frozen = {int(k): v for k, v in host["frozen"].items()}
+        _keep_metrics_until(run_dir, step)
+        config_lib.save(cfg, run_dir / "config.yaml")  # with the safe changes (steps, ...)
+        echo(f"resuming from step {step} (checkpoint {checkpoints.root / str(step)})"
+             + ("" if host.get("save_replay") else "; its replay buffer was not saved: starting from an empty one"))
+    else:
+        carry = trainer.init(cfg.train.seed)
+        if prepare_carry is not None:
+            carry = prepare_carry(carry)
     metrics_file = (run_dir / "metrics.jsonl").open("a")
     start = time.perf_counter()
-    last_eval, next_eval, stopped = None, cfg.train.eval_every, False
+    last_eval, stopped, failed = None, False, False
+    last_checkpoint = step if resume is not None else None
     bar = _Progress(chunks * steps_per_chunk, show_progress)
+
     def evaluate():
         nonlocal evaluations
         evaluations += 1
@@ -202,10 +282,10 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
                 echo(f"seed {cfg.train.seed + seed} froze at step {frozen[seed]['step']}: {cause} went non-finite;"
                      f" {cfg.train.seeds - len(frozen)} other seed(s) continue")
 
-    def write(step, summary, eval_returns):
-        wall = time.perf_counter() - start
+    def write(step, summary, eval_returns, extra=None):
+        wall = wall_before + time.perf_counter() - start
         for seed in range(cfg.train.seeds):
-            record = {"step": step, "seed": cfg.train.seed + seed, "wall_s": round(wall, 3)}
+            record = {"step": step, "seed": cfg.train.seed + seed, "wall_s": round(wall, 3), **(extra or {})}
             for name, values in (summary or {}).items():
                 if not name.startswith("health/"):
                     # a frozen seed's training metrics are those of its rejected updates: not logged
@@ -220,50 +300,115 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
         metrics_file.flush()
         return wall
 
-    step = 0
-    with _StopFlag() as stop, bar:
-        for index in range(chunks):
-            carry, summary = trainer.chunk(carry)
-            summary = jax.device_get(summary)
-            note_frozen(summary)
-            step = (index + 1) * steps_per_chunk
-            eval_returns = None
-            if step >= next_eval or index == chunks - 1 or stop.requested:
-                eval_returns = evaluate()
-                last_eval = float(np.mean(eval_returns))
-                while next_eval <= step:
-                    next_eval += cfg.train.eval_every
-            wall = write(step, summary, eval_returns)
-            if eval_returns is not None and cfg.logging.record:
-                record_evaluation(step)
-            bar.update(step, wall, last_eval)
-            if index == 0:
-                first_chunk_done = time.perf_counter()
-            elif index == 1 and chunks > 2:
-                # The first chunk includes compilation: estimate from the second one.
-                per_chunk = time.perf_counter() - first_chunk_done
-                echo(f"steady state: {steps_per_chunk / per_chunk:,.0f} steps/s per seed; estimated total"
-                     f" {(wall + per_chunk * (chunks - 2)) / 3600:.2f} h (evaluations add to it)")
-            if on_chunk is not None:
-                on_chunk(index)
-            if stop.requested:
-                stopped = True
-                if eval_returns is None:  # the stop came after this chunk was logged
+    def save_checkpoint(step):
+        nonlocal last_checkpoint
+        host = {"step": step, "evaluations": evaluations, "next_eval": next_eval,
+                "wall_s": wall_before + time.perf_counter() - start, "frozen": frozen}
+        checkpoints.save(step, carry, host)
+        last_checkpoint = step
+
+    every = cfg.checkpoint.checkpoint_every
+    first_index = step // steps_per_chunk
+    compiled = None
+    eval_returns = None
+    try:
+        with _StopFlag() as stop, bar:
+            for index in range(first_index, chunks):
+                extra = None
+                if compiled is None:  # the first chunk of this process: compile, then log its cost
+                    compile_start = time.perf_counter()
+                    compiled = trainer.chunk.lower(carry).compile()
+                    extra = {"compile_s": round(time.perf_counter() - compile_start, 3)}
+                carry, summary = compiled(carry)
+                summary = jax.device_get(summary)
+                if extra is not None:
+                    extra.update(peak_memory(trainer))
+                note_frozen(summary)
+                previous, step = step, (index + 1) * steps_per_chunk
+                eval_returns = None
+                if step >= next_eval or index == chunks - 1:
                     eval_returns = evaluate()
                     last_eval = float(np.mean(eval_returns))
-                    write(step, None, eval_returns)
-                break
+                    while next_eval <= step:
+                        next_eval += cfg.train.eval_every
+                wall = write(step, summary, eval_returns, extra)
+                if eval_returns is not None and cfg.logging.record:
+                    record_evaluation(step)
+                bar.update(step, wall, last_eval)
+                if index == first_index:
+                    first_chunk_done = time.perf_counter()
+                elif index == first_index + 1 and chunks - first_index > 2:
+                    # The first chunk includes compilation: estimate from the second one.
+                    per_chunk = time.perf_counter() - first_chunk_done
+                    echo(f"steady state: {steps_per_chunk / per_chunk:,.0f} steps/s per seed; estimated total"
+                         f" {(wall + per_chunk * (chunks - index - 1)) / 3600:.2f} h (evaluations add to it)")
+                if on_chunk is not None:
+                    on_chunk(index)
+                due = index == chunks - 1 or stop.requested or (every > 0 and step // every > previous // every)
+                if due:
+                    try:
+                        save_checkpoint(step)
+                    except checkpoint_lib.CheckpointError as err:
+                        echo(f"{err}; the previous checkpoint ({'none' if last_checkpoint is None else f'step {last_checkpoint}'})"
+                             f" is kept; stopping" + (f": resume with gem-mjx train resume={run_dir}" if last_checkpoint else ""))
+                        stopped = failed = True
+                        break
+                if stop.requested:
+                    stopped = True
+                    break
+            checkpoints.wait()
+    except KeyboardInterrupt:
+        metrics_file.close()
+        echo(f"aborted; the last complete checkpoint is "
+             + (f"step {checkpoint_lib.steps_on_disk(run_dir)[-1]}: gem-mjx train resume={run_dir}"
+                if checkpoint_lib.steps_on_disk(run_dir) else "none"))
+        raise
+    except checkpoint_lib.CheckpointError as err:
+        echo(f"{err}; stopping")
+        stopped = failed = True
+    checkpoints.close()
     metrics_file.close()
     seconds = time.perf_counter() - start
     final = None if eval_returns is None else [_scalar(x) for x in eval_returns]
     write_summary(run_dir, cfg, step, seconds, stopped, final, frozen)
-    if stopped:
-        echo(f"stopped after {step} steps; metrics kept in {run_dir / 'metrics.jsonl'}")
+    if stopped and not failed:
+        echo(f"stopped after {step} steps, checkpoint written; resume with: gem-mjx train resume={run_dir}")
     echo(f"done: {step} steps per seed in {seconds:.0f} s; last eval return "
          + ("-" if last_eval is None else f"{last_eval:.1f}")
          + ("" if not frozen else f"; frozen seeds: {sorted(cfg.train.seed + s for s in frozen)}"))
     return TrainResult(run_dir=run_dir, steps=step, seconds=seconds, eval_return=last_eval, stopped=stopped,
-                       trainer=trainer, carry=carry, frozen=frozen)
+                       trainer=trainer, carry=carry, frozen=frozen, failed=failed)
+
+
+def peak_memory(trainer: Trainer) -> dict:
+    """Peak memory after the first chunk: the device's where it reports one (GPU), else the
+    host process's peak resident set (CPU, where device memory is host memory)."""
+    stats = [d.memory_stats() or {} for d in trainer.mesh.devices.flat]
+    peaks = [s.get("peak_bytes_in_use") for s in stats]
+    if all(p is not None for p in peaks):
+        return {"peak_memory_bytes": int(max(peaks)), "peak_memory_of": "device"}
+    return {"peak_memory_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+            "peak_memory_of": "host process"}
+
+
+def _keep_metrics_until(run_dir: Path, step: int) -> None:
+    """Before resuming at ``step``: metrics.jsonl keeps the records up to ``step`` (those after
+    it will be logged again); the whole previous file is kept beside it."""
+    path = run_dir / "metrics.jsonl"
+    if not path.exists():
+        return
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["step"] <= step:
+                kept.append(line)
+        except (json.JSONDecodeError, KeyError):
+            continue  # a line cut short by a crash
+    backup = run_dir / f"metrics.jsonl.before-resume-{step}"
+    shutil.copyfile(path, backup)
+    tmp = run_dir / "metrics.jsonl.tmp"
+    tmp.write_text("".join(line + "\n" for line in kept))
+    tmp.replace(path)
 
 
 def write_summary(run_dir: Path, cfg: Config, step: int, seconds: float, stopped: bool, final, frozen) -> None:

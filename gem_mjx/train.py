@@ -207,13 +207,15 @@ def make_train(cfg: Config, env) -> Trainer:
             sc.replay, reached_obs=info["final_obs"], action=plan.action, reward=env_state.reward,
             terminated=info["terminated"], truncated=info["truncated"], plan_mean=plan.mean[:, 0],
             plan_std=plan.std[:, 0], planned=planning, done=env_state.done, next_obs=env_state.obs,
+            stored=~info["nonfinite"],
         )
         n_updates = updates_at(step)
         agent_state, replay, update_sums = run_updates(sc.agent, replay, n_updates, updates_done, key_update)
         agent_state, env_state, plan_means, key, health = _freeze_if_nonfinite(
             sc, agent_state, env_state, plan.branch_means, key, update_sums, step)
-        done = env_state.done
+        done = env_state.done & ~info["nonfinite"]  # a physics blow-up is no episode
         out = {
+            "nonfinite": jnp.sum(info["nonfinite"]),
             "episodes": jnp.sum(done),
             "return_sum": jnp.sum(jnp.where(done, info["final_return"], 0.0)),
             "updates": n_updates,
@@ -270,6 +272,7 @@ def make_train(cfg: Config, env) -> Trainer:
             "train/return": jnp.sum(outs["return_sum"], axis=0) / jnp.maximum(jnp.sum(outs["episodes"], axis=0), 1),
             "train/reward": jnp.sum(outs["reward_sum"], axis=0) / (scan_steps * num_envs),
             "train/updates": updates,
+            "env/nonfinite_resets": jnp.sum(outs["nonfinite"], axis=0),
         }
         sums = {name: jnp.sum(value, axis=0) for name, value in outs["update_sums"].items()}
         for name, value in sums.items():

@@ -163,9 +163,9 @@ def test_sigint_stops_after_the_current_chunk_and_keeps_metrics(trained, tmp_pat
                        on_chunk=lambda i: os.kill(os.getpid(), signal.SIGINT) if i == 0 else None)
     assert result.stopped and result.steps == 1000
     records = _records(result)
-    assert [r["step"] for r in records] == [1000, 1000, 1000, 1000]  # the chunk, then a final evaluation
-    assert all(r.get("loss/value") is not None for r in records[:2])
-    assert all(r.get("eval/return") is not None for r in records[2:])
+    assert [r["step"] for r in records] == [1000, 1000]  # the chunk (then a checkpoint, no extra evaluation)
+    assert all(r.get("loss/value") is not None for r in records)
+    assert (result.run_dir / "checkpoints" / "1000").is_dir()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 

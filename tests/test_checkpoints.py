@@ -1,0 +1,231 @@
+"""Checkpoints and faults: a run stopped by a real SIGINT and resumed writes the same metrics
+as one that ran through (bit for bit: the same compiled program on the same CPU); a second
+SIGINT aborts without harming the last checkpoint; a crash mid-write leaves the previous
+checkpoint usable; bad input and broken files get one-line errors and lose nothing."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gem_mjx import checkpoint, cli, config, run
+
+ARGS = ["algo=tdmpc2", "preset=tiny", "task=cartpole-balance", "num_envs=2", "seed_steps=100", "steps=1000",
+        "seeds=2", "log_every=50", "eval_every=500", "eval_episodes=1", "episode_length=100", "capacity=1000",
+        "checkpoint_every=200", "keep=2", "progress=false"]
+
+
+def _train(*args, wait=True, **kwargs):
+    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip(),
+           "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "gem_mjx.cli", "train", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env, **kwargs)
+    if wait:
+        out, _ = proc.communicate(timeout=900)
+        return proc.returncode, out
+    return proc
+
+
+def _records(run_dir: Path) -> list[dict]:
+    out = []
+    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
+        record = json.loads(line)
+        for key in ("wall_s", "compile_s", "peak_memory_bytes", "peak_memory_of"):
+            record.pop(key, None)
+        out.append(record)
+    return out
+
+
+def _wait_for_records(run_dir: Path, count: int, proc, timeout=600):
+    start = time.time()
+    while time.time() - start < timeout:
+        path = run_dir / "metrics.jsonl"
+        if path.exists() and len(path.read_text().splitlines()) >= count:
+            return
+        assert proc.poll() is None, proc.communicate()[0][-3000:]
+        time.sleep(0.05)
+    raise AssertionError("the run logged nothing")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ckpt")
+    through = root / "through"
+    code, out = _train(*ARGS, f"run_dir={through}")
+    assert code == 0, out[-3000:]
+    # Stopped by SIGINT after its third chunk was logged (2 seeds: 2 records per chunk)...
+    stopped = root / "stopped"
+    proc = _train(*ARGS, f"run_dir={stopped}", wait=False)
+    _wait_for_records(stopped, 6, proc)
+    proc.send_signal(signal.SIGINT)
+    stop_out, _ = proc.communicate(timeout=600)
+    stop_code = proc.returncode
+    stop_records = _records(stopped)
+    code, resume_out = _train(f"resume={stopped}")
+    assert code == 0, resume_out[-3000:]
+    return {"root": root, "through": through, "stopped": stopped, "stop_code": stop_code, "stop_out": stop_out,
+            "stop_records": stop_records, "resume_out": resume_out}
+
+
+def test_sigint_checkpoints_and_names_the_resume_command(runs):
+    assert runs["stop_code"] == 0, runs["stop_out"][-2000:]
+    assert f"gem-mjx train resume={runs['stopped']}" in runs["stop_out"]
+    steps = sorted({r["step"] for r in runs["stop_records"]})
+    assert steps[-1] < 1000  # it stopped early
+    assert checkpoint.steps_on_disk(runs["stopped"])  # ... with a checkpoint of where it stopped
+
+
+def test_resumed_run_equals_the_uninterrupted_one_bit_for_bit(runs):
+    through, resumed = _records(runs["through"]), _records(runs["stopped"])
+    assert [r["step"] for r in resumed] == [r["step"] for r in through]
+    assert resumed == through  # every metric of every seed at every step, exactly
+    assert "resuming from step" in runs["resume_out"]
+    # keep=2: only the last two checkpoints stay
+    assert checkpoint.steps_on_disk(runs["stopped"]) == [800, 1000]
+
+
+def test_second_sigint_aborts_and_the_last_checkpoint_still_resumes(runs):
+    run_dir = runs["root"] / "aborted"
+    proc = _train(*ARGS, f"run_dir={run_dir}", wait=False)
+    _wait_for_records(run_dir, 20, proc)  # past the checkpoint at step 200 (4 chunks)
+    proc.send_signal(signal.SIGINT)
+    lines = []
+    for line in proc.stdout:  # the second Ctrl-C once the first is taken (signals coalesce)
+        lines.append(line)
+        if line.startswith("stop requested"):
+            proc.send_signal(signal.SIGINT)
+            break
+    out = "".join(lines) + proc.communicate(timeout=600)[0]
+    assert proc.returncode == 130, out[-2000:]
+    assert "aborted" in out and f"resume={run_dir}" in out
+    code, out = _train(f"resume={run_dir}")
+    assert code == 0, out[-3000:]
+    assert _records(run_dir) == _records(runs["through"])
+
+
+def test_crash_between_write_and_rename_leaves_the_previous_checkpoint(runs, tmp_path):
+    run_dir = tmp_path / "copy"
+    shutil.copytree(runs["through"], run_dir)
+    last = checkpoint.steps_on_disk(run_dir)[-1]
+    # A write that never got renamed: Orbax's temporary directory of a later step.
+    partial = checkpoint.checkpoint_dir(run_dir) / f"{last + 200}.orbax-checkpoint-tmp-1234"
+    shutil.copytree(checkpoint.checkpoint_dir(run_dir) / str(last), partial)
+    for f in sorted(partial.rglob("*"))[-3:]:
+        if f.is_file():
+            f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2])
+    assert checkpoint.steps_on_disk(run_dir)[-1] == last
+    code, out = _train(f"resume={run_dir}", "steps=1200")
+    assert code == 0, out[-3000:]
+    assert f"resuming from step {last}" in out
+
+
+def test_corrupt_checkpoint_names_the_file_and_offers_an_older_one(runs, tmp_path):
+    run_dir = tmp_path / "corrupt"
+    shutil.copytree(runs["through"], run_dir)
+    older, last = checkpoint.steps_on_disk(run_dir)
+    for f in (checkpoint.checkpoint_dir(run_dir) / str(last)).rglob("*"):
+        if f.is_file() and f.stat().st_size > 100:
+            f.write_bytes(b"\0" * 10)  # truncated
+    code, out = _train(f"resume={run_dir}", "steps=1200")
+    assert code == 2, out[-2000:]
+    line = [l for l in out.splitlines() if l.startswith("gem-mjx: error:")]
+    assert line and str(checkpoint.checkpoint_dir(run_dir) / str(last)) in line[0]
+    assert f"resume_step={older}" in line[0]
+    before = (run_dir / "metrics.jsonl").read_text()
+    code, out = _train(f"resume={run_dir}", f"resume_step={older}", "steps=1200")
+    assert code == 0, out[-3000:]
+    assert (run_dir / f"metrics.jsonl.before-resume-{older}").read_text() == before  # nothing lost
+
+
+def test_resume_refuses_changed_config_unless_the_keys_are_safe(runs):
+    code, out = _train(f"resume={runs['through']}", "lr=1e-2", "batch_size=4")
+    assert code == 2 and "optim.lr" in out and "replay.batch_size" in out and "safe to change" in out, out[-2000:]
+    code, out = _train(f"resume={runs['through']}", "steps=1100", "progress=false")
+    assert code == 0, out[-3000:]
+    assert max(r["step"] for r in _records(runs["through"])) == 1100
+
+
+def test_existing_run_dir_is_refused_unless_resume_or_overwrite(tmp_path):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "metrics.jsonl").write_text("{}\n")
+    with pytest.raises(config.ConfigError, match=r"already exists.*resume=.*overwrite=true"):
+        run.train(config.load(ARGS + ["steps=100", f"run_dir={run_dir}"]), echo=lambda *_: None)
+    assert (run_dir / "metrics.jsonl").read_text() == "{}\n"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["num_envs=0"], "env.num_envs must be a positive integer"),
+    (["seeds=-2"], "train.seeds must be a positive integer"),
+    (["batch_size=0"], "replay.batch_size must be a positive integer"),
+    (["steps=0"], "train.steps must be a positive integer"),
+    (["batch_size=5000"], "replay.batch_size (5000) must not exceed replay.capacity (1000)"),
+    (["checkpoint_every=-1"], "checkpoint.checkpoint_every must be 0"),
+    (["keep=0"], "checkpoint.keep must be a positive integer"),
+])
+def test_bad_numbers_are_one_line_errors(args, message, tmp_path, capsys):
+    assert cli.main(["train", *ARGS, *args, f"run_dir={tmp_path / 'r'}"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "r").exists()
+
+
+def test_unwritable_or_full_disk_is_refused_before_training(tmp_path, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(config.ConfigError, match="cannot create run dir"):
+        run.train(config.load(ARGS + [f"run_dir={blocker / 'run'}"]), echo=lambda *_: None)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**9, 10**9 - 1000, 1000))
+    with pytest.raises(config.ConfigError, match=r"checkpoints need about .* free on"):
+        run.train(config.load(ARGS + [f"run_dir={tmp_path / 'full'}"]), echo=lambda *_: None)
+    assert not (tmp_path / "full").exists()
+
+
+def test_a_failing_checkpoint_write_stops_cleanly_and_keeps_the_previous(tmp_path, monkeypatch):
+    real_save = checkpoint.Checkpoints.save
+    calls = []
+
+    def save(self, step, carry, host):
+        calls.append(step)
+        if len(calls) == 2:
+            raise checkpoint.CheckpointError(f"writing checkpoint {step} failed: [Errno 28] No space left on device")
+        return real_save(self, step, carry, host)
+
+    monkeypatch.setattr(checkpoint.Checkpoints, "save", save)
+    messages = []
+    run_dir = tmp_path / "run"
+    result = run.train(config.load(ARGS + ["steps=600", f"run_dir={run_dir}"]), echo=messages.append)
+    assert result.stopped and result.steps == 400
+    assert checkpoint.steps_on_disk(run_dir) == [200]
+    assert any("No space left on device" in m and "kept" in m for m in messages), messages
+
+
+def test_nonfinite_env_is_reset_counted_and_kept_out_of_the_replay(tmp_path):
+    import jax.numpy as jnp
+
+    def poison(carry):  # env 1 of seed 0 gets a NaN velocity: its next physics step is NaN
+        qvel = carry.seeds.env_state.data.qvel.at[0, 1].set(jnp.nan)
+        data = carry.seeds.env_state.data.replace(qvel=qvel)
+        return carry.replace(seeds=carry.seeds.replace(env_state=carry.seeds.env_state.replace(data=data)))
+
+    cfg = config.load(ARGS + ["steps=100", f"run_dir={tmp_path / 'nan'}"])
+    result = run.train(cfg, echo=lambda *_: None, prepare_carry=poison)
+    records = _records(result.run_dir)
+    resets = {r["seed"]: sum(x.get("env/nonfinite_resets") or 0 for x in records if x["seed"] == r["seed"])
+              for r in records}
+    assert resets == {0: 1, 1: 0}
+    replay = result.carry.seeds.replay
+    assert np.isfinite(np.asarray(replay.obs)).all() and np.isfinite(np.asarray(replay.reward)).all()
+    assert np.isfinite(np.asarray(result.carry.seeds.env_state.obs)).all()
+
+
+def test_first_chunk_compile_time_and_peak_memory_are_logged(runs):
+    first = json.loads((runs["through"] / "metrics.jsonl").read_text().splitlines()[0])
+    assert first["compile_s"] > 0 and first["peak_memory_bytes"] > 10**6
