@@ -223,6 +223,12 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
         if start_step not in on_disk:
             raise ConfigError(f"resume_step={start_step}: {run_dir} has checkpoints at steps {on_disk}")
         check_disk(trainer, run_dir, echo)
+        # Resuming from an older checkpoint abandons the newer ones: move them aside, not away.
+        for later in (s for s in on_disk if s > start_step):
+            aside = run_dir / "checkpoints-abandoned" / str(later)
+            aside.parent.mkdir(exist_ok=True)
+            shutil.move(str(checkpoint_lib.checkpoint_dir(run_dir) / str(later)), aside)
+            echo(f"moved the later checkpoint {later} aside to {aside}")
     else:
         check_disk(trainer, Path(cfg.logging.run_dir) if cfg.logging.run_dir else Path("runs"), echo)
         run_dir = prepare_run_dir(cfg, overwrite)

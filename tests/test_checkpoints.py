@@ -142,6 +142,7 @@ def test_corrupt_checkpoint_names_the_file_and_offers_an_older_one(runs, tmp_pat
     code, out = _train(f"resume={run_dir}", f"resume_step={older}", "steps=1200")
     assert code == 0, out[-3000:]
     assert (run_dir / f"metrics.jsonl.before-resume-{older}").read_text() == before  # nothing lost
+    assert (run_dir / "checkpoints-abandoned" / str(last)).is_dir()
 
 
 def test_resume_refuses_changed_config_unless_the_keys_are_safe(runs):
