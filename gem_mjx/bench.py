@@ -7,6 +7,7 @@ over a jitted ``lax.scan`` of ``steps`` agent steps (random actions, auto-reset 
 from __future__ import annotations
 
 import dataclasses
+import re
 import statistics
 import time
 import typing
@@ -146,6 +147,9 @@ class TrainBenchResult:
     chunk_s: float  # median wall time of one steady-state chunk
     steps_per_chunk: int  # agent steps per seed
     updates_per_chunk: int  # gradient updates per seed
+    scan_steps: int = 1  # scan steps per chunk
+    peak_memory_gib: float = float("nan")  # device peak (host process peak on CPU) after the timed chunks
+    stages: "StageTimes | None" = None
 
     @property
     def env_steps_per_s(self) -> float:
@@ -180,13 +184,15 @@ class TrainBenchResult:
         )
 
 
-def bench_train(cfg, chunks: int = 3) -> TrainBenchResult:
+def bench_train(cfg, chunks: int = 3, stages: bool = False) -> TrainBenchResult:
     """Steady-state throughput of the training chunk for ``cfg``.
 
     The seed phase is shortened to one chunk so that the first (warm-up) chunk covers it and
     its pretraining updates; a second warm-up chunk runs steady state; then ``chunks``
-    chunks are timed (median).
+    chunks are timed (median). ``stages=True`` then times planning, physics and one update
+    each alone (:func:`bench_stages`).
     """
+    from gem_mjx.run import peak_memory
     from gem_mjx.config import validate
     from gem_mjx.train import make_env, make_train
 
@@ -210,10 +216,185 @@ def bench_train(cfg, chunks: int = 3) -> TrainBenchResult:
         carry, summary = compiled(carry)
         jax.block_until_ready((carry, summary))
         times.append(time.perf_counter() - start)
+    chunk_s = statistics.median(times)
+    peak_gib = peak_memory(trainer)["peak_memory_bytes"] / 2**30
+    stage_times = bench_stages(trainer, carry, 1000.0 * chunk_s / trainer.scan_steps) if stages else None
     return TrainBenchResult(
         algo=cfg.train.algo, task=cfg.env.task, num_envs=cfg.env.num_envs, seeds=cfg.train.seeds,
         devices=trainer.mesh.devices.size,
         model_size=cfg.model.size, utd=cfg.train.utd, device=device_name(), compile_s=compile_s,
-        chunk_s=statistics.median(times), steps_per_chunk=trainer.steps_per_chunk,
-        updates_per_chunk=trainer.updates_per_step * trainer.scan_steps,
+        chunk_s=chunk_s, steps_per_chunk=trainer.steps_per_chunk,
+        updates_per_chunk=trainer.updates_per_step * trainer.scan_steps, scan_steps=trainer.scan_steps,
+        peak_memory_gib=peak_gib, stages=stage_times,
     )
+
+
+# ----------------------------------------------------------------------------- stages
+
+
+@dataclasses.dataclass(frozen=True)
+class StageTimes:
+    """Each stage of the scan step timed alone on the trained carry (all seeds at once), and
+    XLA's count of its floating-point operations per seed."""
+
+    plan_ms: float  # one batched plan of num_envs envs
+    physics_ms: float  # one batched env step (auto-reset included)
+    update_ms: float  # one gradient update, batch sampling included
+    scan_step_ms: float  # one full scan step of the chunk (measured by bench_train)
+    updates_per_step: int
+    plan_gflop: float  # per seed
+    update_gflop: float  # per seed
+    update_kernels: int  # kernel launches in one compiled update (all seeds), from its HLO
+
+    @property
+    def predicted_step_ms(self) -> float:
+        return self.plan_ms + self.physics_ms + self.updates_per_step * self.update_ms
+
+
+def _median_time(compiled, args, repeats: int) -> float:
+    jax.block_until_ready(compiled(*args))  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _gflop(lowered) -> float:
+    """XLA's flop count of a lowered (loop-free) computation, in GFLOP."""
+    cost = lowered.cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    return float((cost or {}).get("flops", float("nan"))) / 1e9
+
+
+_NOT_KERNELS = ("parameter", "get-tuple-element", "tuple", "constant", "bitcast", "after-all", "partition-id",
+                "replica-id")
+
+
+def count_kernels(compiled) -> int:
+    """Instructions of the compiled entry computation that run as kernels (fusions, library
+    calls, copies): an estimate of the launches, since loops are absent from what we count."""
+    text = compiled.as_text()
+    entry = text[text.index("\nENTRY"):]
+    entry = entry[:entry.index("\n}")]
+    count = 0
+    for line in entry.splitlines()[1:]:
+        if "=" not in line:
+            continue
+        op = re.search(r"\s([a-z][\w\-.]*)\(", line.split("=", 1)[1])
+        count += op is not None and op.group(1) not in _NOT_KERNELS
+    return count
+
+
+def bench_stages(trainer, carry, scan_step_ms: float, repeats: int = 5, calls: int = 32) -> StageTimes:
+    """Time plan, physics and update each alone, ``calls`` of them in one jitted scan, on
+    ``carry`` (past the seed phase, so the replay holds data)."""
+    stages, seeds = trainer.stages, carry.seeds
+    num_seeds, num_envs = trainer.cfg.train.seeds, trainer.cfg.env.num_envs
+    action_dim = trainer.env.action_size
+    keys = jax.random.split(jax.random.PRNGKey(1), num_seeds)
+
+    def plans(seeds, keys):
+        def per_seed(sc, key):
+            def body(means, k):
+                return stages["act"](sc.agent, sc.env_state.obs, means, k).branch_means, None
+
+            return jax.lax.scan(body, sc.plan_mean, jax.random.split(key, calls))[0]
+
+        return jax.vmap(per_seed)(seeds, keys)
+
+    def physics(seeds, keys):
+        def per_seed(sc, key):
+            def body(state, k):
+                action = jax.random.uniform(k, (num_envs, action_dim), minval=-1.0, maxval=1.0)
+                return stages["env_step"](state, action), None
+
+            return jax.lax.scan(body, sc.env_state, jax.random.split(key, calls))[0].obs
+
+        return jax.vmap(per_seed)(seeds, keys)
+
+    def updates(seeds, keys):
+        def per_seed(sc, key):
+            def body(i, carry):
+                state, replay = carry
+                state, replay, _ = stages["update"](state, replay, i + 1, jax.random.fold_in(key, i))
+                return state, replay
+
+            return jax.lax.fori_loop(0, calls, body, (sc.agent, sc.replay))[0].params
+
+        return jax.vmap(per_seed)(seeds, keys)
+
+    timed = {}
+    for name, fn in (("plan", plans), ("physics", physics), ("update", updates)):
+        compiled = jax.jit(fn).lower(seeds, keys).compile()
+        timed[name] = 1000.0 * _median_time(compiled, (seeds, keys), repeats) / calls
+
+    # FLOPs and kernels of one call, loop-free: the planner's iterations unrolled.
+    from gem_mjx.train import make_train
+
+    cfg = trainer.cfg
+    unrolled = make_train(dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, unroll_iterations=True)),
+                          trainer.env).stages
+    sc = jax.tree.map(lambda x: x[0], seeds)
+    key = jax.random.PRNGKey(2)
+    plan_gflop = _gflop(jax.jit(unrolled["act"]).lower(sc.agent, sc.env_state.obs, sc.plan_mean, key))
+    one = lambda agent, replay, key: stages["update"](agent, replay, 1, key)[0]  # noqa: E731
+    update_gflop = _gflop(jax.jit(one).lower(sc.agent, sc.replay, key))
+    vmapped = jax.jit(jax.vmap(one)).lower(seeds.agent, seeds.replay, keys).compile()
+    return StageTimes(plan_ms=timed["plan"], physics_ms=timed["physics"], update_ms=timed["update"],
+                      scan_step_ms=scan_step_ms, updates_per_step=trainer.updates_per_step,
+                      plan_gflop=plan_gflop, update_gflop=update_gflop, update_kernels=count_kernels(vmapped))
+
+
+# ----------------------------------------------------------------------------- hardware
+
+
+@dataclasses.dataclass(frozen=True)
+class MatmulRate:
+    rows: int
+    width: int
+    dtype: str
+    ms: float  # one 3-layer MLP forward
+    tflops: float
+
+
+def bench_matmul(rows: int, width: int = 512, layers: int = 3, dtype: str = "float32", calls: int = 50,
+                 repeats: int = 5) -> MatmulRate:
+    """Rate of a ``layers``-deep ``width``-wide MLP forward at ``rows`` rows (ReLU between
+    layers, as a network would run), ``calls`` dependent forwards per timed call."""
+    key = jax.random.PRNGKey(0)
+    kernels = [jax.random.normal(k, (width, width), dtype) / width ** 0.5 for k in jax.random.split(key, layers)]
+    x = jax.random.normal(key, (rows, width), dtype)
+
+    def forward(x, kernels):
+        def body(h, _):
+            for w in kernels:
+                h = jax.nn.relu(h @ w)
+            return h, None
+
+        return jax.lax.scan(body, x, None, length=calls)[0]
+
+    compiled = jax.jit(forward).lower(x, kernels).compile()
+    seconds = _median_time(compiled, (x, kernels), repeats) / calls
+    flops = 2.0 * rows * width * width * layers
+    return MatmulRate(rows=rows, width=width, dtype=dtype, ms=1000.0 * seconds, tflops=flops / seconds / 1e12)
+
+
+def dot_chain(n: int, size: int = 16):
+    """A jitted chain of ``n`` dependent tiny matmuls: one kernel each (nothing to fuse)."""
+    w = jnp.eye(size, dtype=jnp.float32) * 0.999
+    x = jnp.ones((size, size), jnp.float32)
+
+    def chain(x, w):
+        for _ in range(n):
+            x = x @ w
+        return x
+
+    return jax.jit(chain).lower(x, w).compile(), (x, w)
+
+
+def bench_launch(ops: int = 400, repeats: int = 5) -> float:
+    """Microseconds per kernel of a chain of tiny dependent kernels (launch-bound)."""
+    compiled, args = dot_chain(ops)
+    return 1e6 * _median_time(compiled, args, repeats) / max(count_kernels(compiled), 1)

@@ -6,7 +6,8 @@
     gem-mjx train  [key=value ...]      run a training job
     gem-mjx train  resume=RUN_DIR [resume_step=N steps=N ...]   continue it from a checkpoint
     gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 ...]
-    gem-mjx bench train algo=tdmpc2 task=NAME num_envs=N seeds=S [chunks=3 ...]
+    gem-mjx bench train algo=tdmpc2 task=NAME num_envs=N seeds=S [chunks=3 stages=false ...]
+    gem-mjx bench hardware              matmul rates and kernel launch cost of the device
     gem-mjx report RUN_DIR [RUN_DIR ...] [out=DIR exclude=reach]
     gem-mjx record RUN_DIR [episodes=1 seed=I out=FILE.rrd] | --from-npz FILE.npz [out=FILE.rrd]
 
@@ -130,6 +131,8 @@ def _cmd_bench(args) -> int:
 
     if args.target == "train":
         return _bench_train(args)
+    if args.target == "hardware":
+        return _bench_hardware(args)
     values: dict = {
         "task": config_lib.EnvConfig().task, "num_envs": 16, "steps": 100, "repeats": 5, "seed": 0, "autoreset": True,
     }
@@ -153,28 +156,62 @@ def _bench_train(args) -> int:
     from gem_mjx import bench
 
     pairs = config_lib.parse_overrides(args.overrides)
-    chunks = 3
+    chunks, stages = 3, False
     rest = []
     for key, raw in pairs:
         if key == "chunks":
             chunks = config_lib.parse_value("chunks", raw, int)
+        elif key == "stages":
+            stages = config_lib.parse_value("stages", raw, bool)
         else:
             rest.append(f"{key}={raw}")
     cfg = config_lib.validate(config_lib.load(rest))
     if cfg.train.algo not in config_lib.algo_config_names():
         raise ConfigError(f"algo '{cfg.train.algo}' is not available; available algos: "
                           + ", ".join(config_lib.algo_config_names()))
-    r = bench.bench_train(cfg, chunks=chunks)
+    r = bench.bench_train(cfg, chunks=chunks, stages=stages)
     header = ("algo", "task", "model", "num_envs", "seeds", "devices", "utd", "compile s", "env steps/s/seed",
-              "updates/s/seed", "ms/update", "ms/step/seed", "h per 1M steps")
+              "updates/s/seed", "ms/update", "ms/step/seed", "h per 1M steps", "peak GiB")
     row = (r.algo, r.task, r.model_size, str(r.num_envs), str(r.seeds), str(r.devices), f"{r.utd:g}",
            f"{r.compile_s:.1f}", f"{r.env_steps_per_s:,.1f}", f"{r.updates_per_s:,.1f}", f"{r.update_ms:.2f}",
-           f"{r.step_ms_per_seed:.3f}", f"{r.hours_per_million:.2f}")
+           f"{r.step_ms_per_seed:.3f}", f"{r.hours_per_million:.2f}", f"{r.peak_memory_gib:.2f}")
     _print_rows(f"gem-mjx bench train on {r.device}", header, row)
     print(f"({r.steps_per_chunk} agent steps and {r.updates_per_chunk} updates per seed per chunk, median of"
           f" {chunks} chunks after 2 warm-up chunks; ms/update includes planning and physics)")
     print("markdown row:", r.markdown_row())
+    if r.stages is not None:
+        st = r.stages
+        header = ("plan ms", "physics ms", "update ms", "updates/step", "predicted step ms", "measured step ms",
+                  "plan GFLOP/seed", "update GFLOP/seed", "plan TFLOP/s", "update TFLOP/s", "kernels/update")
+        rate = lambda gflop, ms: f"{gflop * r.seeds / ms:.2f}" if ms > 0 else "-"  # noqa: E731  (GFLOP/ms = TFLOP/s)
+        row = (f"{st.plan_ms:.3f}", f"{st.physics_ms:.3f}", f"{st.update_ms:.3f}", str(st.updates_per_step),
+               f"{st.predicted_step_ms:.2f}", f"{st.scan_step_ms:.2f}", f"{st.plan_gflop:.3f}", f"{st.update_gflop:.3f}",
+               rate(st.plan_gflop, st.plan_ms), rate(st.update_gflop, st.update_ms), str(st.update_kernels))
+        _print_rows("stages alone (all seeds at once; FLOPs from XLA's cost analysis)", header, row)
+        print("stages row: | " + " | ".join(row) + " |")
     return 0
+
+
+def _bench_hardware(args) -> int:
+    from gem_mjx import bench
+
+    if args.overrides:
+        raise ConfigError(f"bench hardware takes no options, got {' '.join(args.overrides)}")
+    device = bench.device_name()
+    print(f"gem-mjx bench hardware on {device}: 3-layer 512-wide MLP forward")
+    rows = (512, 4096, 65536) if jax_platform() != "cpu" else (512, 4096)
+    for dtype in ("float32", "bfloat16"):
+        for n in rows:
+            m = bench.bench_matmul(n, dtype=dtype)
+            print(f"matmul row: | {device} | {m.rows} | {m.width} | {m.dtype} | {m.ms:.4f} | {m.tflops:.1f} |")
+    print(f"launch row: | {device} | {bench.bench_launch():.2f} us per unfused kernel |")
+    return 0
+
+
+def jax_platform() -> str:
+    import jax
+
+    return jax.devices()[0].platform
 
 
 def _print_rows(title, header, row) -> None:
@@ -230,9 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="measure steady-state throughput",
         description="gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 seed=0 autoreset=true"
         " <task override>=...] | gem-mjx bench train algo=tdmpc2 task=NAME num_envs=N seeds=S [chunks=3"
-        " <config key>=...]",
+        " <config key>=... stages=false] | gem-mjx bench hardware (matmul rates, kernel launch cost)",
     )
-    p.add_argument("target", choices=["env", "train"], help="what to measure")
+    p.add_argument("target", choices=["env", "train", "hardware"], help="what to measure")
     p.add_argument("overrides", nargs="*", metavar="key=value")
     p.set_defaults(func=_cmd_bench)
 

@@ -62,6 +62,8 @@ class ModelConfig:
     dropout: float = 0.01
     log_std_min: float = -10.0
     log_std_max: float = 2.0
+    # "bfloat16": matmuls in bf16 (float32 parameters and accumulation, float32 everywhere else).
+    matmul_dtype: str = "float32"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -609,6 +611,8 @@ def validate(cfg: Config) -> Config:
             f"model.latent_dim ({cfg.model.latent_dim}) must be a multiple of model.simnorm_dim"
             f" ({cfg.model.simnorm_dim})"
         )
+    if cfg.model.matmul_dtype not in ("float32", "bfloat16"):
+        raise ConfigError(f"model.matmul_dtype must be float32 or bfloat16, got '{cfg.model.matmul_dtype}'")
     if cfg.model.num_q < 2:
         raise ConfigError(f"model.num_q must be at least 2 (TD targets take the min of 2 heads), got {cfg.model.num_q}")
     if not cfg.planner.num_elites <= cfg.planner.num_samples:

@@ -8,6 +8,10 @@
 
 Weights are drawn from N(0, 0.02^2) and biases are zero (TD-MPC2's ``trunc_normal_(std=0.02)``
 truncates at +-2 absolute, i.e. at 100 std: a plain normal).
+
+``dtype="bfloat16"`` runs each Dense's matmul in bf16 (parameters stay float32, the product
+accumulates in float32 on the GPU) and casts its output back to float32, so LayerNorm, the
+activations and everything downstream (softmax, two-hot, KL, MPPI weights) stay float32.
 """
 
 from __future__ import annotations
@@ -22,14 +26,20 @@ from gem_mjx.math import mish, simnorm
 WEIGHT_INIT = nn.initializers.normal(stddev=0.02)
 
 
+def dense(features: int, dtype: str, kernel_init=WEIGHT_INIT) -> Callable:
+    layer = nn.Dense(features, kernel_init=kernel_init, dtype=None if dtype == "float32" else jnp.dtype(dtype))
+    return lambda x: layer(x).astype(jnp.float32)
+
+
 class NormedLinear(nn.Module):
     features: int
     dropout: float = 0.0
     activation: Callable = mish
+    dtype: str = "float32"  # of the matmul only
 
     @nn.compact
     def __call__(self, x, train: bool = False):
-        x = nn.Dense(self.features, kernel_init=WEIGHT_INIT)(x)
+        x = dense(self.features, self.dtype)(x)
         if self.dropout > 0:
             x = nn.Dropout(self.dropout, deterministic=not train)(x)
         x = nn.LayerNorm(epsilon=1e-5)(x)
@@ -42,15 +52,16 @@ class MLP(nn.Module):
     out_activation: Callable | None = None  # None: a plain Dense output layer
     dropout: float = 0.0
     zero_init_out: bool = False
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         for i, width in enumerate(self.hidden):
-            x = NormedLinear(width, dropout=self.dropout if i == 0 else 0.0)(x, train)
+            x = NormedLinear(width, dropout=self.dropout if i == 0 else 0.0, dtype=self.dtype)(x, train)
         if self.out_activation is not None:
-            return NormedLinear(self.out, activation=self.out_activation)(x, train)
+            return NormedLinear(self.out, activation=self.out_activation, dtype=self.dtype)(x, train)
         kernel_init = nn.initializers.zeros if self.zero_init_out else WEIGHT_INIT
-        return nn.Dense(self.out, kernel_init=kernel_init)(x)
+        return dense(self.out, self.dtype, kernel_init)(x)
 
 
 def simnorm_activation(group_size: int) -> Callable:
@@ -68,6 +79,7 @@ class Ensemble(nn.Module):
     out: int
     dropout: float = 0.0
     zero_init_out: bool = False
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x, train: bool = False):
@@ -79,7 +91,7 @@ class Ensemble(nn.Module):
             out_axes=0,
             axis_size=self.size,
         )
-        return vmapped(self.hidden, self.out, None, self.dropout, self.zero_init_out)(x, train)
+        return vmapped(self.hidden, self.out, None, self.dropout, self.zero_init_out, self.dtype)(x, train)
 
 
 def concat(*xs):

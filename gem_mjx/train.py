@@ -61,6 +61,10 @@ class Trainer:
     chunk: Callable[[TrainCarry], tuple[TrainCarry, dict]]  # jitted, carry donated
     evaluate: Callable[[TrainCarry, Any], jax.Array]  # jitted: (carry, eval index) -> float[S] mean return
     carry_shapes: Callable[..., TrainCarry]  # (replay_rows=...) -> the carry's shapes and dtypes, nothing allocated
+    # The scan step's stages as per-seed functions, for timing each alone (gem-mjx bench train stages=true):
+    # "act" (agent, obs, prev_means, key) -> plan; "env_step" (env_state, action) -> env_state;
+    # "update" (agent, replay, index, key) -> (agent, replay, metrics), sampling included.
+    stages: dict[str, Callable]
 
     @property
     def steps_per_chunk(self) -> int:
@@ -162,30 +166,30 @@ def make_train(cfg: Config, env) -> Trainer:
             branch_means=jnp.zeros((num_envs, branches, horizon, action_dim)),
         )
 
+    def one_update(state, replay, index, key):
+        """One gradient update of one seed: sample a batch (lazy reanalyze due at ``index``), update."""
+        key_sample, key_update = jax.random.split(key)
+        batch = replay_lib.sample(replay, key_sample, batch_size, horizon)
+        if reanalyze_every > 0:
+            key_re = jax.random.fold_in(key_sample, 1)
+            replay, batch = jax.lax.cond(
+                index % reanalyze_every == 0,
+                lambda: reanalyze_lib.reanalyze(state, replay, batch, key_re, model, cfg, discount),
+                lambda: (replay, batch),
+            )
+        state, metrics = agent_lib.update(state, batch, key_update, model, cfg, discount)
+        return state, replay, metrics
+
     def run_updates(agent_state, replay, n_updates, first_update, key):
         """``n_updates`` gradient updates; ``first_update`` (shared by all seeds, so that the
         reanalyze branch stays a real branch under the seed vmap) numbers the first one."""
-
-        def one(state, replay, index, key):
-            key_sample, key_update = jax.random.split(key)
-            batch = replay_lib.sample(replay, key_sample, batch_size, horizon)
-            if reanalyze_every > 0:
-                key_re = jax.random.fold_in(key_sample, 1)
-                replay, batch = jax.lax.cond(
-                    index % reanalyze_every == 0,
-                    lambda: reanalyze_lib.reanalyze(state, replay, batch, key_re, model, cfg, discount),
-                    lambda: (replay, batch),
-                )
-            state, metrics = agent_lib.update(state, batch, key_update, model, cfg, discount)
-            return state, replay, metrics
-
-        metric_shape = jax.eval_shape(lambda s, k: one(s, replay, first_update, k)[2], agent_state, key)
+        metric_shape = jax.eval_shape(lambda s, k: one_update(s, replay, first_update, k)[2], agent_state, key)
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shape)
 
         def body(i, carry):
             state, replay, total, key = carry
             key, key_step = jax.random.split(key)
-            state, replay, metrics = one(state, replay, first_update + i, key_step)
+            state, replay, metrics = one_update(state, replay, first_update + i, key_step)
             return state, replay, jax.tree.map(jnp.add, total, metrics), key
 
         agent_state, replay, total, _ = jax.lax.fori_loop(0, n_updates, body, (agent_state, replay, zeros, key))
@@ -328,6 +332,12 @@ def make_train(cfg: Config, env) -> Trainer:
         chunk=jax.jit(on_mesh(chunk, (carry_spec,), (carry_spec, seeds_spec)), donate_argnums=0),
         evaluate=lambda carry, index: evaluate_on_mesh(carry.seeds, jnp.int32(index)),
         carry_shapes=carry_shapes,
+        stages={
+            "act": lambda agent, obs, prev_means, key: agent_lib.act(
+                agent, obs, prev_means, jnp.zeros(obs.shape[0], bool), key, model, cfg, discount),
+            "env_step": train_env.step,
+            "update": one_update,
+        },
     )
 
 

@@ -42,15 +42,17 @@ class WorldModel(nn.Module):
         c = self.cfg
         sim = simnorm_activation(c.simnorm_dim)
         enc_hidden = (c.enc_dim,) * max(c.num_enc_layers - 1, 1)
-        self.encoder = MLP(enc_hidden, c.latent_dim, out_activation=sim)
-        self.dynamics = MLP((c.mlp_dim, c.mlp_dim), c.latent_dim, out_activation=sim)
-        self.reward_head = MLP((c.mlp_dim, c.mlp_dim), c.num_bins, zero_init_out=True)
+        dt = c.matmul_dtype
+        self.encoder = MLP(enc_hidden, c.latent_dim, out_activation=sim, dtype=dt)
+        self.dynamics = MLP((c.mlp_dim, c.mlp_dim), c.latent_dim, out_activation=sim, dtype=dt)
+        self.reward_head = MLP((c.mlp_dim, c.mlp_dim), c.num_bins, zero_init_out=True, dtype=dt)
         if self.num_policies == 1:
             self.pi_head = policy_mlp(c, self.action_dim)
         else:
-            self.pi_heads = Ensemble(self.num_policies, (c.mlp_dim, c.mlp_dim), 2 * self.action_dim)
+            self.pi_heads = Ensemble(self.num_policies, (c.mlp_dim, c.mlp_dim), 2 * self.action_dim, dtype=dt)
         self.qs = Ensemble(
-            self.num_q_groups * c.num_q, (c.mlp_dim, c.mlp_dim), c.num_bins, dropout=c.dropout, zero_init_out=True
+            self.num_q_groups * c.num_q, (c.mlp_dim, c.mlp_dim), c.num_bins, dropout=c.dropout, zero_init_out=True,
+            dtype=dt,
         )
 
     def encode(self, obs):
@@ -77,11 +79,12 @@ class WorldModel(nn.Module):
 
 
 def policy_mlp(c: ModelConfig, action_dim: int) -> MLP:
-    return MLP((c.mlp_dim, c.mlp_dim), 2 * action_dim)
+    return MLP((c.mlp_dim, c.mlp_dim), 2 * action_dim, dtype=c.matmul_dtype)
 
 
 def q_ensemble(c: ModelConfig, heads: int) -> Ensemble:
-    return Ensemble(heads, (c.mlp_dim, c.mlp_dim), c.num_bins, dropout=c.dropout, zero_init_out=True)
+    return Ensemble(heads, (c.mlp_dim, c.mlp_dim), c.num_bins, dropout=c.dropout, zero_init_out=True,
+                    dtype=c.matmul_dtype)
 
 
 def split_policy_output(out, c: ModelConfig):
@@ -209,7 +212,8 @@ class Model:
         """Pre-squash (mean, log_std) of the policies ``indices`` only: float[len, ..., A] each
         (their parameters are gathered; the other heads do not run). Needs ``pi_heads``."""
         heads = jax.tree.map(lambda x: x[jnp.asarray(indices)], params["pi_heads"])
-        out = Ensemble(len(indices), (self.cfg.mlp_dim, self.cfg.mlp_dim), 2 * self.action_dim).apply(
+        out = Ensemble(len(indices), (self.cfg.mlp_dim, self.cfg.mlp_dim), 2 * self.action_dim,
+                       dtype=self.cfg.matmul_dtype).apply(
             {"params": heads}, z)
         return split_policy_output(out, self.cfg)
 

@@ -1,0 +1,50 @@
+"""What the performance work relies on: bf16 matmuls change only the matmul, and the kernel
+count read from compiled HLO follows the program."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gem_mjx import agent, bench
+from gem_mjx import config as config_lib
+
+
+def _models():
+    cfg = config_lib.validate(config_lib.load(["preset=tiny"]))
+    bf16 = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, matmul_dtype="bfloat16"))
+    return agent.model_for(cfg, 7, 3), agent.model_for(bf16, 7, 3)
+
+
+def test_bf16_matmuls_keep_float32_parameters_and_outputs_close_to_float32():
+    m32, m16 = _models()
+    params = m32.init(jax.random.PRNGKey(0))
+    assert jax.tree.structure(m16.init(jax.random.PRNGKey(0))) == jax.tree.structure(params)
+    assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(m16.init(jax.random.PRNGKey(0))))
+    # non-zero Q and reward outputs: their output layers start at zero
+    params = jax.tree.map(lambda x: x + 0.05 * jax.random.normal(jax.random.PRNGKey(3), x.shape), params)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (32, 7))
+    a = jax.random.uniform(jax.random.PRNGKey(2), (32, 3), minval=-1, maxval=1)
+    for name, f in (("encode", lambda m: m.encode(params, obs)),
+                    ("next", lambda m: m.next(params, m.encode(params, obs), a)),
+                    ("q", lambda m: m.q_logits(params, m.encode(params, obs), a)),
+                    ("reward", lambda m: m.reward(params, m.encode(params, obs), a))):
+        ref, low = np.asarray(f(m32)), f(m16)
+        assert low.dtype == jnp.float32, name
+        err = np.max(np.abs(np.asarray(low) - ref)) / (np.max(np.abs(ref)) + 1e-9)
+        assert 0 < err < 0.03, (name, err)  # bf16 has an 8-bit mantissa: ~0.4% per product
+    text = jax.jit(lambda o: m16.encode(params, o)).lower(obs).as_text()
+    assert "bf16" in text and "dot_general" in text
+
+
+def test_matmul_dtype_is_validated():
+    with pytest.raises(config_lib.ConfigError, match="model.matmul_dtype must be float32 or bfloat16, got 'float16'"):
+        config_lib.validate(config_lib.load(["preset=tiny", "matmul_dtype=float16"]))
+
+
+def test_kernel_count_follows_the_program():
+    few, many = bench.count_kernels(bench.dot_chain(2)[0]), bench.count_kernels(bench.dot_chain(12)[0])
+    assert 2 <= few < many
+    assert many - few >= 10  # one more kernel per dependent matmul
