@@ -120,7 +120,7 @@ def test_short_keys_are_unambiguous():
         (["latent_dim=30"], "multiple of model.simnorm_dim"),
         (["num_elites=1000"], "must not exceed planner.num_samples"),
         (["episode_length=0"], "env.episode_length must be a positive integer or none"),
-        (["capacity=40", "num_envs=16"], "must give each of the 16 envs at least horizon + 2 = 5 rows"),
+        (["capacity=40", "num_envs=16", "batch_size=8"], "must give each of the 16 envs at least horizon + 2 = 5 rows"),
     ],
 )
 def test_validate_rejects_inconsistent_values(tokens, expected):
