@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # One device call: `gem-mjx bench hardware`, then every line of a matrix file
 #   LABEL | ENV (e.g. XLA_FLAGS=...) | gem-mjx bench train arguments
-# and a table of the rows at the end. carry [".whl"]; command:
+# and a table of the rows at the end. SRC=DIR in ENV runs that line with the code in DIR (a
+# git worktree of an earlier commit, carried too): the "before" of a code change, same call.
+# carry [".whl"]; command:
 #   MATRIX=benchmarks/matrices/perf_a.txt bash benchmarks/gpu_perf.sh
 set -uo pipefail
 if [ -z "${SKIP_INSTALL:-}" ]; then
@@ -12,12 +14,13 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 log="$OUT/perf_$(basename "${MATRIX%.txt}").log"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$log"
 python3 -c "import jax; print('jax', jax.__version__)" | tee -a "$log"
-[ -n "${HARDWARE:-1}" ] && python3 -m gem_mjx.cli bench hardware 2>&1 | tee -a "$log" | grep -E "row|rror"
+[ -n "${HARDWARE-1}" ] && python3 -m gem_mjx.cli bench hardware 2>&1 | tee -a "$log" | grep -E "row|rror"
 grep -v '^\s*#' "$MATRIX" | grep -v '^\s*$' | while IFS='|' read -r label envs args; do
   echo "=== $label" | tee -a "$log"
   start=$(date +%s)
-  env $envs python3 -m gem_mjx.cli bench train $args 2>&1 | sed "s/^/[$label] /" | tee -a "$log" \
-    | grep -E "markdown row|stages row|rror"
+  src=.; for e in $envs; do case $e in SRC=*) src=${e#SRC=};; esac; done
+  (cd "$src" && env PYTHONPATH=/tmp/site:$PWD ${envs//SRC=$src/} python3 -m gem_mjx.cli bench train $args) 2>&1 \
+    | sed "s/^/[$label] /" | tee -a "$log" | grep -E "markdown row|stages row|rror"
   echo "[$label] wall $(( $(date +%s) - start )) s" | tee -a "$log"
 done
 echo "--- rows"; grep -E "row:|wall" "$log"

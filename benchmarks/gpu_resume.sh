@@ -35,9 +35,15 @@ if [ "$PHASE" = 1 ]; then
   cp $ROOT/through/metrics.jsonl "$OUT/through_metrics.jsonl"
   ls -la "$OUT" | tee -a "$log"
 else
-  rm -rf "$ROOT"; mkdir -p "$ROOT"
-  tar xzf gpu_carry/stopped.tgz -C $ROOT
+  # From the carried tarball (a fresh machine) or, on the same warm machine, the files left there.
+  if [ -f gpu_carry/stopped.tgz ]; then
+    rm -rf "$ROOT"; mkdir -p "$ROOT"; tar xzf gpu_carry/stopped.tgz -C $ROOT
+    through_metrics=gpu_carry/through_metrics.jsonl
+  else
+    echo "no gpu_carry/stopped.tgz: resuming the run left on this machine" | tee -a "$log"
+    through_metrics=$ROOT/through/metrics.jsonl
+  fi
   python3 -m gem_mjx.cli train resume=$ROOT/stopped 2>&1 | tail -4 | tee -a "$log"
   cp $ROOT/stopped/metrics.jsonl "$OUT/resumed_metrics.jsonl"
-  python3 benchmarks/compare_metrics.py gpu_carry/through_metrics.jsonl $ROOT/stopped/metrics.jsonl | tee -a "$log"
+  python3 benchmarks/compare_metrics.py $through_metrics $ROOT/stopped/metrics.jsonl | tee -a "$log"
 fi

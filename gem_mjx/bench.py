@@ -330,21 +330,30 @@ def bench_stages(trainer, carry, scan_step_ms: float, repeats: int = 5, calls: i
         compiled = jax.jit(fn).lower(seeds, keys).compile()
         timed[name] = 1000.0 * _median_time(compiled, (seeds, keys), repeats) / calls
 
-    # FLOPs and kernels of one call, loop-free: the planner's iterations unrolled.
+    plan_gflop, update_gflop = stage_gflops(trainer)
+    one = lambda agent, replay, key: stages["update"](agent, replay, 1, key)[0]  # noqa: E731
+    vmapped = jax.jit(jax.vmap(one)).lower(seeds.agent, seeds.replay, keys).compile()
+    return StageTimes(plan_ms=timed["plan"], physics_ms=timed["physics"], update_ms=timed["update"],
+                      scan_step_ms=scan_step_ms, updates_per_step=trainer.updates_per_step,
+                      plan_gflop=plan_gflop, update_gflop=update_gflop, update_kernels=count_kernels(vmapped))
+
+
+def stage_gflops(trainer) -> tuple[float, float]:
+    """XLA's flop count of one batched plan (num_envs envs) and of one update, per seed.
+
+    Lowered from the carry's shapes (nothing is allocated or compiled), loop-free: the
+    planner's iterations unrolled.
+    """
     from gem_mjx.train import make_train
 
     cfg = trainer.cfg
     unrolled = make_train(dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, unroll_iterations=True)),
                           trainer.env).stages
-    sc = jax.tree.map(lambda x: x[0], seeds)
+    sc = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), trainer.carry_shapes().seeds)
     key = jax.random.PRNGKey(2)
-    plan_gflop = _gflop(jax.jit(unrolled["act"]).lower(sc.agent, sc.env_state.obs, sc.plan_mean, key))
-    one = lambda agent, replay, key: stages["update"](agent, replay, 1, key)[0]  # noqa: E731
-    update_gflop = _gflop(jax.jit(one).lower(sc.agent, sc.replay, key))
-    vmapped = jax.jit(jax.vmap(one)).lower(seeds.agent, seeds.replay, keys).compile()
-    return StageTimes(plan_ms=timed["plan"], physics_ms=timed["physics"], update_ms=timed["update"],
-                      scan_step_ms=scan_step_ms, updates_per_step=trainer.updates_per_step,
-                      plan_gflop=plan_gflop, update_gflop=update_gflop, update_kernels=count_kernels(vmapped))
+    plan = _gflop(jax.jit(unrolled["act"]).lower(sc.agent, sc.env_state.obs, sc.plan_mean, key))
+    one = lambda agent, replay, key: trainer.stages["update"](agent, replay, 1, key)[0]  # noqa: E731
+    return plan, _gflop(jax.jit(one).lower(sc.agent, sc.replay, key))
 
 
 # ----------------------------------------------------------------------------- hardware

@@ -213,8 +213,8 @@ def _gate_passes(model: Model, frozen, z, planner_action, mean, log_std, num: in
     shape = (num,) + mean.shape
     samples = jnp.tanh(mean + jnp.exp(log_std) * jax.random.normal(key_sample, shape))
     actions = jnp.concatenate([planner_action[None], samples], axis=0)  # [1 + N, T, B, A]
-    z = jnp.broadcast_to(z, (num + 1,) + z.shape)
-    q = jnp.mean(model.q_pair(frozen, z, actions[None], key_q, roles=(role,))[0], axis=0)  # [1 + N, T, B]
+    # the 1 + N actions share each latent: its part of Q's first layer runs once
+    q = jnp.mean(model.q_pair_at_actions(frozen, z, actions[None], key_q, roles=(role,))[0], axis=0)  # [1+N, T, B]
     q = jax.lax.stop_gradient(q) / scale
     return gating.gate(q[1:], q[0], lam)
 

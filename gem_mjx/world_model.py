@@ -29,7 +29,7 @@ from flax import struct
 
 from gem_mjx import math as gm
 from gem_mjx.config import ModelConfig
-from gem_mjx.networks import MLP, Ensemble, concat, simnorm_activation
+from gem_mjx.networks import MLP, Ensemble, NormedLinear, concat, simnorm_activation
 
 
 class WorldModel(nn.Module):
@@ -199,6 +199,29 @@ class Model:
         logits = jax.vmap(lambda p, ag, k: self._q_heads(p, 2, z, ag, k))(chosen, a, keys)
         return gm.two_hot_inv(logits, c.num_bins, c.vmin, c.vmax)
 
+    def q_pair_at_actions(self, params, z, a, key, roles=None):
+        """:meth:`q_pair` at N actions per latent: float[G, 2, N, ...] for z float[..., L] and
+        a float[G, N, ..., A] (no dropout).
+
+        Q's first layer is linear in concat(z, a), so its latent part ``z @ W_z`` runs once per
+        latent and is shared by the N actions: the gates evaluate 1 + N actions per latent,
+        and the latent part is 512 of the layer's 512 + A inputs. Same heads as ``q_pair`` for
+        the same key; the rest of each head is the module's own layers.
+        """
+        c = self.cfg
+        roles = self.q_roles if roles is None else roles
+        heads = jax.random.choice(key, c.num_q, (2,), replace=False)
+        groups = jnp.array([self.q_index(r) for r in roles])
+        index = groups[:, None] * c.num_q + heads[None, :]  # [G, 2]
+        chosen = jax.tree.map(lambda x: x[index], params["qs"]["VmapMLP_0"])  # leaves [G, 2, ...]
+        lead = z.shape[:-1]
+        flat_z = z.reshape(-1, z.shape[-1])
+        flat_a = a.reshape(a.shape[:2] + (-1, a.shape[-1]))  # [G, N, M, A]
+        head = lambda p, a_g: _q_head_shared_latent(p, flat_z, a_g, c)  # noqa: E731
+        logits = jax.vmap(jax.vmap(head, in_axes=(0, None)), in_axes=(0, 0))(chosen, flat_a)  # [G, 2, N, M, bins]
+        logits = logits.reshape(logits.shape[:3] + lead + (c.num_bins,))
+        return gm.two_hot_inv(logits, c.num_bins, c.vmin, c.vmax)
+
     # ------------------------------------------------------------------ policies
 
     def policy_index(self, role: str) -> int:
@@ -253,6 +276,27 @@ class Model:
             scaled_entropy=-gaussian_log_prob * self.action_dim,
             gaussian_sample=sample,
         )
+
+
+def _q_head_shared_latent(p, z, a, c: ModelConfig):
+    """One Q head (its params ``p``) at z float[M, L] and each of a float[N, M, A]: logits
+    float[N, M, bins]. The first Dense is split into its latent and action rows."""
+    kernel, bias = p["NormedLinear_0"]["Dense_0"]["kernel"], p["NormedLinear_0"]["Dense_0"]["bias"]
+    latent = z.shape[-1]
+    low = None if c.matmul_dtype == "float32" else jnp.dtype(c.matmul_dtype)
+
+    def matmul(x, w):
+        if low is None:
+            return x @ w
+        return jnp.dot(x.astype(low), w.astype(low), preferred_element_type=jnp.float32)
+
+    pre = matmul(z, kernel[:latent])[None] + matmul(a, kernel[latent:]) + bias  # [N, M, H]
+    x = gm.mish(nn.LayerNorm(epsilon=1e-5).apply({"params": p["NormedLinear_0"]["LayerNorm_0"]}, pre))
+    i = 1
+    while f"NormedLinear_{i}" in p:
+        x = NormedLinear(x.shape[-1], dtype=c.matmul_dtype).apply({"params": p[f"NormedLinear_{i}"]}, x)
+        i += 1
+    return MLP((), c.num_bins, dtype=c.matmul_dtype).apply({"params": {"Dense_0": p["Dense_0"]}}, x)
 
 
 def _reduce(values, reduce: str):

@@ -1,5 +1,6 @@
-"""What the performance work relies on: bf16 matmuls change only the matmul, and the kernel
-count read from compiled HLO follows the program."""
+"""What the performance work relies on: the gates' shared-latent Q equals the plain Q, bf16
+matmuls change only the matmul, and the kernel count read from compiled HLO follows the
+program."""
 
 import dataclasses
 
@@ -48,3 +49,22 @@ def test_kernel_count_follows_the_program():
     few, many = bench.count_kernels(bench.dot_chain(2)[0]), bench.count_kernels(bench.dot_chain(12)[0])
     assert 2 <= few < many
     assert many - few >= 10  # one more kernel per dependent matmul
+
+
+@pytest.mark.parametrize("dtype, tol", [("float32", 1e-5), ("bfloat16", 3e-2)])
+def test_q_at_many_actions_per_latent_equals_q_at_broadcast_latents(dtype, tol):
+    cfg = config_lib.validate(config_lib.load(["preset=tiny", "algo=gem", f"matmul_dtype={dtype}"]))
+    model = agent.model_for(cfg, 5, 3)
+    params = model.init(jax.random.PRNGKey(0))
+    params = jax.tree.map(lambda x: x + 0.1 * jax.random.normal(jax.random.PRNGKey(5), x.shape), params)
+    z = jax.random.normal(jax.random.PRNGKey(1), (2, 6, 16))  # [T, B, L]
+    a = jax.random.uniform(jax.random.PRNGKey(2), (2, 4, 2, 6, 3), minval=-1, maxval=1)  # [G, N, T, B, A]
+    key = jax.random.PRNGKey(3)
+    fast = model.q_pair_at_actions(params, z, a, key, roles=("s", "bc"))
+    reference = model.q_pair(params, jnp.broadcast_to(z, (4,) + z.shape), a, key, roles=("s", "bc"))
+    assert fast.shape == reference.shape == (2, 2, 4, 2, 6)
+    scale = float(jnp.max(jnp.abs(reference)))
+    assert scale > 0.5
+    np.testing.assert_allclose(np.asarray(fast), np.asarray(reference), atol=tol * scale)
+    one_role = model.q_pair_at_actions(params, z, a[1:], key, roles=("bc",))
+    np.testing.assert_allclose(np.asarray(one_role[0]), np.asarray(fast[1]), atol=1e-6 * scale)

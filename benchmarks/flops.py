@@ -1,0 +1,34 @@
+"""FLOPs per plan and per update of each variant, from XLA's cost analysis of the lowered
+(loop-free) computations at the given model size: no device needed, nothing compiled.
+
+    PYTHONPATH=$PWD python benchmarks/flops.py task=h1hand-walk size=5M num_envs=16
+
+Prints one row per algo and the compute floor of a plan and an update at the matmul rates
+given as RATES (TFLOP/s, default the H100 rates of the performance issue: 17 latency-bound
+at 512 rows, 117 fp32 at 65536 rows).
+"""
+
+import os
+import sys
+
+from gem_mjx import bench
+from gem_mjx import config as config_lib
+from gem_mjx.train import make_env, make_train
+
+ALGOS = ("tdmpc2", "pompc", "gem_no_gpd", "gem", "bmpc", "pompc_lr")
+
+
+def main(args):
+    rates = [float(r) for r in os.environ.get("RATES", "17 117").split()]
+    print(f"| algo | plan GFLOP (num_envs envs) | update GFLOP | " + " | ".join(
+        f"floor ms plan / update @ {r:g} TFLOP/s" for r in rates) + " |")
+    for algo in ALGOS:
+        cfg = config_lib.validate(config_lib.load([f"algo={algo}", *args]))
+        trainer = make_train(cfg, make_env(cfg))
+        plan, update = bench.stage_gflops(trainer)
+        floors = " | ".join(f"{plan / r:.3f} / {update / r:.3f}" for r in rates)  # GFLOP / (TFLOP/s) = ms
+        print(f"| {algo} | {plan:.2f} | {update:.3f} | {floors} |", flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
