@@ -16,6 +16,8 @@ TD-MPC2's two sequential steps is that the policy sees Q from before this update
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import optax
@@ -162,9 +164,18 @@ def branched_latent_model(model: Model, params) -> BranchedLatentModel:
     )
 
 
+def planning_model(model: Model, cfg: Config) -> Model:
+    """The model the planner runs: the same parameters, matmuls in ``planner.plan_matmul_dtype``."""
+    dtype = cfg.planner.plan_matmul_dtype
+    if dtype is None or dtype == model.cfg.matmul_dtype:
+        return model
+    return dataclasses.replace(model, cfg=dataclasses.replace(model.cfg, matmul_dtype=dtype))
+
+
 def plan_latents(state: AgentState, z, init_means, key, model: Model, cfg: Config, discount: float,
                  eval_mode: bool = False) -> DecentralizedPlanResult:
     """Plan from latents z float[N, L], each branch from init_means float[N, branches, H, A]."""
+    model = planning_model(model, cfg)
     keys = jax.random.split(key, z.shape[0])
     if num_branches(cfg) == 1:
         lm = latent_model(model, state.params, cfg.agent.sampling_policies[0])

@@ -82,6 +82,9 @@ class PlannerConfig:
     temperature: float = 0.5
     # Unroll the MPPI iteration loop instead of a lax.scan (the horizon loop is always unrolled).
     unroll_iterations: bool = False
+    # Matmul dtype of the world model while planning (acting and reanalyze); none: model.matmul_dtype.
+    # "bfloat16" plans with bf16 matmuls while the updates keep the model's dtype.
+    plan_matmul_dtype: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -613,6 +616,9 @@ def validate(cfg: Config) -> Config:
         )
     if cfg.model.matmul_dtype not in ("float32", "bfloat16"):
         raise ConfigError(f"model.matmul_dtype must be float32 or bfloat16, got '{cfg.model.matmul_dtype}'")
+    if cfg.planner.plan_matmul_dtype not in (None, "float32", "bfloat16"):
+        raise ConfigError("planner.plan_matmul_dtype must be none, float32 or bfloat16, got"
+                          f" '{cfg.planner.plan_matmul_dtype}'")
     if cfg.model.num_q < 2:
         raise ConfigError(f"model.num_q must be at least 2 (TD targets take the min of 2 heads), got {cfg.model.num_q}")
     if not cfg.planner.num_elites <= cfg.planner.num_samples:

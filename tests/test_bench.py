@@ -68,3 +68,20 @@ def test_q_at_many_actions_per_latent_equals_q_at_broadcast_latents(dtype, tol):
     np.testing.assert_allclose(np.asarray(fast), np.asarray(reference), atol=tol * scale)
     one_role = model.q_pair_at_actions(params, z, a[1:], key, roles=("bc",))
     np.testing.assert_allclose(np.asarray(one_role[0]), np.asarray(fast[1]), atol=1e-6 * scale)
+
+
+def test_plan_matmul_dtype_changes_planning_only():
+    cfg = config_lib.validate(config_lib.load(["preset=tiny", "algo=gem", "plan_matmul_dtype=bfloat16"]))
+    model = agent.model_for(cfg, 5, 3)
+    state = agent.init_agent(jax.random.PRNGKey(0), model, cfg)
+    obs, key = jnp.zeros((2, 5)), jax.random.PRNGKey(1)
+    means = jnp.zeros((2, 2, cfg.planner.horizon, 3))
+    act = jax.jit(lambda s, o: agent.act(s, o, means, jnp.ones(2, bool), key, model, cfg, 0.99).action)
+    assert "bf16" in act.lower(state, obs).as_text()
+    from gem_mjx import replay
+
+    batch = jax.eval_shape(lambda: replay.sample(replay.init_replay(2, 20, 5, 3), key, 4, cfg.planner.horizon))
+    update = jax.jit(lambda s, b: agent.update(s, b, key, model, cfg, 0.99)[0])
+    assert "bf16" not in update.lower(state, batch).as_text()
+    with pytest.raises(config_lib.ConfigError, match="planner.plan_matmul_dtype must be none, float32 or bfloat16"):
+        config_lib.validate(config_lib.load(["preset=tiny", "plan_matmul_dtype=int8"]))
