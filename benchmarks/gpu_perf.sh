@@ -14,13 +14,26 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 log="$OUT/perf_$(basename "${MATRIX%.txt}").log"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$log"
 python3 -c "import jax; print('jax', jax.__version__)" | tee -a "$log"
+export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
+lines=$(grep -v '^\s*#' "$MATRIX" | grep -v '^\s*$')
+# Compile every line's training chunk at once, in parallel processes (compilation runs on the
+# host CPUs), into the persistent cache; the timed runs then load it. Their "compile s" column
+# is then the cache load; the compile times are these lines.
+if [ -n "${PRECOMPILE-1}" ]; then
+  while IFS='|' read -r label envs args; do
+    src=.; for e in $envs; do case $e in SRC=*) src=${e#SRC=};; esac; done
+    (cd "$src" && env PYTHONPATH=/tmp/site:$PWD XLA_PYTHON_CLIENT_PREALLOCATE=false ${envs//SRC=$src/} \
+      python3 -m gem_mjx.cli bench train $args compile_only=true 2>&1 | tail -1 | sed "s/^/[$label] /" | tee -a "$log") &
+  done <<< "$lines"
+  wait
+fi
 [ -n "${HARDWARE-1}" ] && python3 -m gem_mjx.cli bench hardware 2>&1 | tee -a "$log" | grep -E "row|rror"
-grep -v '^\s*#' "$MATRIX" | grep -v '^\s*$' | while IFS='|' read -r label envs args; do
+while IFS='|' read -r label envs args; do
   echo "=== $label" | tee -a "$log"
   start=$(date +%s)
   src=.; for e in $envs; do case $e in SRC=*) src=${e#SRC=};; esac; done
   (cd "$src" && env PYTHONPATH=/tmp/site:$PWD ${envs//SRC=$src/} python3 -m gem_mjx.cli bench train $args) 2>&1 \
     | sed "s/^/[$label] /" | tee -a "$log" | grep -E "markdown row|stages row|rror"
   echo "[$label] wall $(( $(date +%s) - start )) s" | tee -a "$log"
-done
-echo "--- rows"; grep -E "row:|wall" "$log"
+done <<< "$lines"
+echo "--- rows"; grep -E "row:|wall|compiled" "$log"

@@ -184,13 +184,14 @@ class TrainBenchResult:
         )
 
 
-def bench_train(cfg, chunks: int = 3, stages: bool = False) -> TrainBenchResult:
+def bench_train(cfg, chunks: int = 3, stages: bool = False, compile_only: bool = False) -> TrainBenchResult | float:
     """Steady-state throughput of the training chunk for ``cfg``.
 
     The seed phase is shortened to one chunk so that the first (warm-up) chunk covers it and
     its pretraining updates; a second warm-up chunk runs steady state; then ``chunks``
     chunks are timed (median). ``stages=True`` then times planning, physics and one update
-    each alone (:func:`bench_stages`).
+    each alone (:func:`bench_stages`). ``compile_only=True`` returns the chunk's compile
+    seconds once compiled (to fill a persistent compilation cache ahead of timed runs).
     """
     from gem_mjx.run import peak_memory
     from gem_mjx.config import validate
@@ -207,6 +208,8 @@ def bench_train(cfg, chunks: int = 3, stages: bool = False) -> TrainBenchResult:
     start = time.perf_counter()
     compiled = trainer.chunk.lower(carry).compile()
     compile_s = time.perf_counter() - start
+    if compile_only:
+        return compile_s
     for _ in range(2):  # seed phase + pretraining, then one steady chunk
         carry, summary = compiled(carry)
     jax.block_until_ready(carry)

@@ -156,19 +156,24 @@ def _bench_train(args) -> int:
     from gem_mjx import bench
 
     pairs = config_lib.parse_overrides(args.overrides)
-    chunks, stages = 3, False
+    chunks, stages, compile_only = 3, False, False
     rest = []
     for key, raw in pairs:
         if key == "chunks":
             chunks = config_lib.parse_value("chunks", raw, int)
         elif key == "stages":
             stages = config_lib.parse_value("stages", raw, bool)
+        elif key == "compile_only":
+            compile_only = config_lib.parse_value("compile_only", raw, bool)
         else:
             rest.append(f"{key}={raw}")
     cfg = config_lib.validate(config_lib.load(rest))
     if cfg.train.algo not in config_lib.algo_config_names():
         raise ConfigError(f"algo '{cfg.train.algo}' is not available; available algos: "
                           + ", ".join(config_lib.algo_config_names()))
+    if compile_only:
+        print(f"compiled the training chunk in {bench.bench_train(cfg, compile_only=True):.1f} s")
+        return 0
     r = bench.bench_train(cfg, chunks=chunks, stages=stages)
     header = ("algo", "task", "model", "num_envs", "seeds", "devices", "utd", "compile s", "env steps/s/seed",
               "updates/s/seed", "ms/update", "ms/step/seed", "h per 1M steps", "peak GiB")
