@@ -27,6 +27,7 @@ if [ -n "${PRECOMPILE-1}" ]; then
   done <<< "$lines"
   wait
 fi
+[ -n "${PRECOMPILE_ONLY:-}" ] && exit 0
 [ -n "${HARDWARE-1}" ] && python3 -m gem_mjx.cli bench hardware 2>&1 | tee -a "$log" | grep -E "row|rror"
 while IFS='|' read -r label envs args; do
   echo "=== $label" | tee -a "$log"
