@@ -16,10 +16,10 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 python3 -c "import jax; print('jax', jax.__version__)" | tee -a "$log"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 lines=$(grep -v '^\s*#' "$MATRIX" | grep -v '^\s*$')
-# Compile every line's training chunk at once, in parallel processes (compilation runs on the
-# host CPUs), into the persistent cache; the timed runs then load it. Their "compile s" column
-# is then the cache load; the compile times are these lines.
-if [ -n "${PRECOMPILE-1}" ]; then
+# PRECOMPILE=1: compile every line's training chunk at once, in parallel processes, into the
+# persistent cache; the timed runs then load it (their "compile s" is the cache load). Off by
+# default: 7 compiles at once on 16 host cores took 250-340 s each (PERFORMANCE.md).
+if [ -n "${PRECOMPILE:-}" ]; then
   while IFS='|' read -r label envs args; do
     src=.; for e in $envs; do case $e in SRC=*) src=${e#SRC=};; esac; done
     (cd "$src" && env PYTHONPATH=/tmp/site:$PWD XLA_PYTHON_CLIENT_PREALLOCATE=false ${envs//SRC=$src/} \

@@ -265,10 +265,14 @@ def _median_time(compiled, args, repeats: int) -> float:
 
 
 def _gflop(lowered) -> float:
-    """XLA's flop count of a lowered (loop-free) computation, in GFLOP."""
-    cost = lowered.cost_analysis()
-    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-    return float((cost or {}).get("flops", float("nan"))) / 1e9
+    """XLA's flop count of a lowered (loop-free) computation, in GFLOP: from the lowered
+    module where the backend counts it there (CPU), else from the compiled one (GPU)."""
+    for analysed in (lowered, None):
+        cost = (lowered.compile() if analysed is None else analysed).cost_analysis()
+        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+        if cost and "flops" in cost:
+            return float(cost["flops"]) / 1e9
+    return float("nan")
 
 
 _NOT_KERNELS = ("parameter", "get-tuple-element", "tuple", "constant", "bitcast", "after-all", "partition-id",

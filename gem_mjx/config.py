@@ -164,6 +164,10 @@ class GatingConfig:
     # lambda of eq:bc_gating on raw Q; none: 1 / planner.temperature (the MPPI temperature,
     # which multiplies values), i.e. 2. The reg gate's lambda is agent.kl_coef.
     bc_lambda: float | None = None
+    # true: the gates' Q computes each latent's part of the first layer once for its 1 + N
+    # actions (20% fewer update FLOPs for gem at 5M; equal up to float rounding, which changes
+    # the runs' bits). Off until it is measured faster on the GPU.
+    shared_latent_q: bool = False
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,17 +21,6 @@ def masked_mean(x, mask):
     return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
-def rho_weighted_mean(per_step, mask, rho: float):
-    """sum_t rho^t * (mean of per_step[..., t, :] over the samples with mask[t] = 1), averaged
-    over t and any leading axes: float[]. ``per_step`` is float[..., T, B], ``mask`` [T, B].
-
-    One batched reduction instead of one per step (and head): fewer kernels per update.
-    """
-    steps = mask.shape[0]
-    means = jnp.sum(per_step * mask, axis=-1) / jnp.maximum(jnp.sum(mask, axis=-1), 1.0)  # [..., T]
-    return jnp.mean(means * rho ** jnp.arange(steps))
-
-
 def td_target(model: Model, params, target_qs, next_z, reward, terminated, key, discount: float, dropout_key=None):
     """reward + discount * (1 - terminated) * min of 2 random target Q heads at pi(next_z).
 
@@ -95,23 +84,27 @@ def world_model_loss(model: Model, params, target_qs, batch: Batch, key, cfg: Co
             model, params, target_qs, next_z, batch.reward, batch.terminated, key_td, cfg, discount, scale, key_td_drop
         ))  # [G, H, B]
     z = model.encode(params, batch.obs[0])
-    zs = [z]
+    zs, consistency = [z], 0.0
     for t in range(horizon):
         z = model.next(params, z, batch.action[t])
+        consistency = consistency + o.rho**t * masked_mean(jnp.mean((z - next_z[t]) ** 2, axis=-1), batch.mask[t])
         zs.append(z)
     zs = jnp.stack(zs)
-    # (1/H) sum_t rho^t masked means over the batch, each loss as one batched reduction
-    consistency = rho_weighted_mean(jnp.mean((zs[1:] - next_z) ** 2, axis=-1), batch.mask, o.rho)
     reward_logits = model.reward_logits(params, zs[:-1], batch.action)  # [H, B, bins]
     q_logits = model.q_logits(params, zs[:-1], batch.action, dropout_key=key_drop)  # [G*Q, H, B, bins]
     reward_ce = gm.soft_ce(reward_logits, batch.reward, c.num_bins, c.vmin, c.vmax)  # [H, B]
-    reward_loss = rho_weighted_mean(reward_ce, batch.mask, o.rho)
+    weights = o.rho ** jnp.arange(horizon)
+    reward_loss = sum(weights[t] * masked_mean(reward_ce[t], batch.mask[t]) for t in range(horizon)) / horizon
+    consistency = consistency / horizon
     metrics = {"loss/consistency": consistency, "loss/reward": reward_loss}
     value_total = 0.0
     for g, role in enumerate(model.q_roles):
         heads = q_logits[g * c.num_q:(g + 1) * c.num_q] if len(model.q_roles) > 1 else q_logits
         value_ce = gm.soft_ce(heads, td[g][None], c.num_bins, c.vmin, c.vmax)  # [Q, H, B]
-        value_loss = rho_weighted_mean(value_ce, batch.mask, o.rho)  # mean over the Q heads too
+        value_loss = sum(
+            weights[t] * masked_mean(value_ce[q, t], batch.mask[t]) for t in range(horizon) for q in range(c.num_q)
+        )
+        value_loss = value_loss / (horizon * c.num_q)
         value_total = value_total + value_loss
         suffix = "" if role == "s" else f"_{role}"
         metrics[f"loss/value{suffix}"] = value_loss
@@ -147,8 +140,9 @@ def policy_loss(model: Model, params, zs, mask, scale, key, cfg: Config):
     new_scale = update_scale(scale, q[0], o.tau)
     q_scaled = q / new_scale
     valid = jnp.concatenate([jnp.ones_like(mask[:1]), mask], axis=0)  # z_0 is always an observed state
+    weights = o.rho ** jnp.arange(zs.shape[0])
     per_step = -(o.entropy_coef * sample.scaled_entropy + q_scaled)
-    loss = rho_weighted_mean(per_step, valid, o.rho)
+    loss = jnp.mean(jnp.stack([weights[t] * masked_mean(per_step[t], valid[t]) for t in range(zs.shape[0])]))
     metrics = {
         "loss/pi": loss,
         "pi/entropy": masked_mean(-sample.log_prob, valid),
@@ -203,8 +197,13 @@ def plan_to_presquash(plan_mean, plan_std, log_std_min: float, log_std_max: floa
     return jnp.arctanh(m), jnp.clip(log_std, log_std_min, log_std_max)
 
 
+def _rho_mean(per_step, weight, rho: float):
+    """(1/T) sum_t rho^t * (mean of per_step[t] over the samples with weight[t] = 1): float[]."""
+    return jnp.mean(jnp.stack([rho**t * masked_mean(per_step[t], weight[t]) for t in range(per_step.shape[0])]))
+
+
 def _gate_passes(model: Model, frozen, z, planner_action, mean, log_std, num: int, role: str, lam: float, key,
-                 scale=1.0):
+                 scale=1.0, shared_latent_q: bool = False):
     """eq:bc_gating / eq:reg_gating per target: ``num`` samples of N(mean, log_std) (squashed)
     against the planner action, under the same 2 random heads of ensemble ``role``;
     Q is divided by ``scale`` before the gate's ``lam``."""
@@ -213,8 +212,11 @@ def _gate_passes(model: Model, frozen, z, planner_action, mean, log_std, num: in
     shape = (num,) + mean.shape
     samples = jnp.tanh(mean + jnp.exp(log_std) * jax.random.normal(key_sample, shape))
     actions = jnp.concatenate([planner_action[None], samples], axis=0)  # [1 + N, T, B, A]
-    # the 1 + N actions share each latent: its part of Q's first layer runs once
-    q = jnp.mean(model.q_pair_at_actions(frozen, z, actions[None], key_q, roles=(role,))[0], axis=0)  # [1+N, T, B]
+    if shared_latent_q:  # the 1 + N actions share each latent: its part of Q's first layer runs once
+        q = model.q_pair_at_actions(frozen, z, actions[None], key_q, roles=(role,))[0]
+    else:
+        q = model.q_pair(frozen, jnp.broadcast_to(z, (num + 1,) + z.shape), actions[None], key_q, roles=(role,))[0]
+    q = jnp.mean(q, axis=0)  # [1 + N, T, B]
     q = jax.lax.stop_gradient(q) / scale
     return gating.gate(q[1:], q[0], lam)
 
@@ -263,15 +265,15 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
         q = model.q_value(frozen, zs, sample.action, next(keys), "avg", dropout_key=next(keys), role="s")  # [H+1, B]
         new_scale = update_scale(scale, q[0], o.tau)
         kl = gm.gaussian_kl(means[i], log_stds[i], jax.lax.stop_gradient(means[j]), jax.lax.stop_gradient(log_stds[j]))
-        loss_s = rho_weighted_mean(-(q / new_scale - a.kl_coef * kl), valid, o.rho)
+        loss_s = _rho_mean(-(q / new_scale - a.kl_coef * kl), valid, o.rho)
 
         fkl = forward_kl_to_plan(plan_mu, plan_sigma, means[j, :horizon], log_stds[j, :horizon])  # [H, B]
         if g.gate_reg:
             passed = _gate_passes(model, frozen, z_t, batch.plan_mean, means[j, :horizon], log_stds[j, :horizon],
-                                  g.n_reg, "s", a.kl_coef, next(keys), new_scale)
+                                  g.n_reg, "s", a.kl_coef, next(keys), new_scale, g.shared_latent_q)
         else:
             passed = jnp.ones(fkl.shape, bool)
-        loss_reg = rho_weighted_mean(fkl, passed * targets, o.rho)
+        loss_reg = _rho_mean(fkl, passed * targets, o.rho)
         loss = loss + loss_s + a.reg_coef * loss_reg
         metrics.update({
             "loss/pi": loss_s,
@@ -297,10 +299,10 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
             per_step = per_step - a.bc_entropy_coef * model.sample_from(mean_bc, log_std_bc, next(keys)).scaled_entropy
         if g.gate_bc:
             passed = _gate_passes(model, frozen, z_t, batch.plan_mean, mean_bc, log_std_bc, g.n_bc, "bc",
-                                  bc_gate_lambda(cfg), next(keys))
+                                  bc_gate_lambda(cfg), next(keys), shared_latent_q=g.shared_latent_q)
         else:
             passed = jnp.ones(kl_bc.shape, bool)
-        loss_bc = rho_weighted_mean(per_step, passed * targets, o.rho)
+        loss_bc = _rho_mean(per_step, passed * targets, o.rho)
         loss = loss + a.bc_coef * loss_bc
         metrics.update({
             "loss/pi_bc": loss_bc,

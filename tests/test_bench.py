@@ -85,3 +85,14 @@ def test_plan_matmul_dtype_changes_planning_only():
     assert "bf16" not in update.lower(state, batch).as_text()
     with pytest.raises(config_lib.ConfigError, match="planner.plan_matmul_dtype must be none, float32 or bfloat16"):
         config_lib.validate(config_lib.load(["preset=tiny", "plan_matmul_dtype=int8"]))
+
+
+def test_shared_latent_gate_q_cuts_the_update_flops():
+    from gem_mjx.train import make_env, make_train
+
+    flops = {}
+    for shared in ("false", "true"):
+        cfg = config_lib.validate(config_lib.load(["preset=tiny", "algo=gem", "task=cartpole-balance",
+                                                   f"shared_latent_q={shared}"]))
+        flops[shared] = bench.stage_gflops(make_train(cfg, make_env(cfg)))[1]
+    assert 0 < flops["true"] < 0.95 * flops["false"], flops

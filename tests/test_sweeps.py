@@ -50,7 +50,8 @@ def _records(result) -> dict[int, list[dict]]:
     by_seed: dict[int, list[dict]] = {}
     for line in (Path(result["run_dir"]) / "metrics.jsonl").read_text().splitlines():
         record = json.loads(line)
-        record.pop("wall_s")
+        for key in ("wall_s", "compile_s", "peak_memory_bytes", "peak_memory_of"):  # timings and memory, not results
+            record.pop(key, None)
         by_seed.setdefault(record["seed"], []).append(record)
     return by_seed
 

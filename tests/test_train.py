@@ -27,7 +27,20 @@ TRAIN_ARGS = [
 @pytest.fixture(scope="session")
 def trained(tmp_path_factory):
     cfg = config.load(TRAIN_ARGS + [f"run_dir={tmp_path_factory.mktemp('runs') / 'balance'}"])
-    return run.train(cfg, echo=lambda *_: None)
+    lowered = []  # names of the functions lowered to XLA while this run trains (cache hits included)
+
+    def listen(event, duration, **kwargs):
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+            lowered.append(kwargs.get("fun_name", ""))
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    result = run.train(cfg, echo=lambda *_: None)
+    LOWERED_DURING_TRAINING.extend(lowered)
+    jax.monitoring.unregister_event_duration_listener(listen)
+    return result
+
+
+LOWERED_DURING_TRAINING: list[str] = []
 
 
 def random_policy_returns(episodes=32):
@@ -138,7 +151,9 @@ def test_tdmpc2_metrics_are_those_recorded_before_the_gem_variants_landed(traine
 
 
 def test_chunk_is_compiled_once_across_calls(trained):
-    assert trained.trainer.chunk._cache_size() == 1
+    chunks = trained.steps // trained.trainer.steps_per_chunk
+    assert chunks >= 4
+    assert sum("chunk" in name for name in LOWERED_DURING_TRAINING) == 1, LOWERED_DURING_TRAINING
 
 
 def test_two_seeds_learn_different_parameters(trained):
