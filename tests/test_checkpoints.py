@@ -234,3 +234,30 @@ def test_nonfinite_env_is_reset_counted_and_kept_out_of_the_replay(tmp_path):
 def test_first_chunk_compile_time_and_peak_memory_are_logged(runs):
     first = json.loads((runs["through"] / "metrics.jsonl").read_text().splitlines()[0])
     assert first["compile_s"] > 0 and first["peak_memory_bytes"] > 10**6
+
+
+def test_record_plays_the_latest_checkpoint_of_each_seed(runs, tmp_path):
+    pytest.importorskip("rerun")
+    import jax
+
+    from gem_mjx import record, train
+
+    run_dir = tmp_path / "rec"
+    shutil.copytree(runs["through"], run_dir)
+    last = checkpoint.steps_on_disk(run_dir)[-1]
+    messages = []
+    path = record.record_run(run_dir, episodes=1, seed=1, echo=messages.append)
+    assert any(f"seed 1: checkpoint step {last}" in m for m in messages), messages
+    assert path.stat().st_size > 1000
+    cfg = config.load_file(run_dir / "config.yaml")
+    params = {}
+    for seed in (0, 1):
+        one = config.apply_mapping(cfg, {"train": {"seeds": 1, "seed": seed, "devices": 1}})
+        trainer = train.make_train(one, train.make_env(one))
+        carry, label = record._agent(trainer, run_dir, seed)
+        assert label == f"checkpoint step {last}"
+        params[seed] = carry.seeds.agent.params
+        fresh = trainer.init(seed).seeds.agent.params
+        assert not all(np.allclose(a, b) for a, b in zip(jax.tree.leaves(params[seed]), jax.tree.leaves(fresh)))
+    # each seed's own trained networks, not one seed's twice
+    assert not all(np.allclose(a, b) for a, b in zip(jax.tree.leaves(params[0]), jax.tree.leaves(params[1])))
