@@ -88,11 +88,19 @@ def check_disk(trainer: Trainer, run_dir: Path, echo=print) -> None:
     while not probe.exists():
         probe = probe.parent
     free = shutil.disk_usage(probe).free
-    gib = lambda b: f"{b / 2**30:.2f} GiB"  # noqa: E731
+    gib = format_bytes
     if need > free:
         raise ConfigError(f"checkpoints need about {gib(need)} ({cfg.checkpoint.keep} + 1 of {gib(per_checkpoint)})"
                           f" but {gib(free)} is free on {probe}; lower checkpoint.keep, set"
                           " checkpoint.save_replay=false, or free space")
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes in the largest binary unit it fills (GiB, MiB, KiB), two decimals."""
+    for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.2f} {unit}"
+    return f"{int(n)} B"
 
 
 def device_memory_bytes() -> tuple[str, int | None]:
@@ -137,7 +145,7 @@ def check_memory_fits(trainer: Trainer, echo=print) -> int:
     devices = trainer.mesh.devices.size
     per_device = per_seed * cfg.train.seeds // devices
     platform, free = device_memory_bytes()
-    gib = lambda b: f"{b / 2**30:.2f} GiB"  # noqa: E731
+    gib = format_bytes
     echo(f"memory: {gib(per_seed)} per seed (" + ", ".join(f"{k} {gib(v)}" for k, v in parts.items())
          + f") x {cfg.train.seeds // devices} seed(s) per device = {gib(per_device)} on each of {devices} {platform}"
          f" device(s) ({'unknown' if free is None else gib(free)} free)")

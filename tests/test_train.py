@@ -189,3 +189,8 @@ def test_replay_that_cannot_fit_is_refused_with_its_size(tmp_path):
     with pytest.raises(config.ConfigError, match=r"need about .* GiB per device .* lower replay.capacity"):
         run.train(cfg, echo=lambda *_: None)
     assert not (tmp_path / "huge").exists()
+
+
+def test_memory_figures_use_the_unit_they_fill():
+    assert [run.format_bytes(n) for n in (3 * 2**30, 5.5 * 2**20, 2048, 12)] == ["3.00 GiB", "5.50 MiB", "2.00 KiB",
+                                                                                "12 B"]
