@@ -1,8 +1,7 @@
 #!/usr/bin/env bash
 # One device call: `gem-mjx bench hardware`, then every line of a matrix file
 #   LABEL | ENV (e.g. XLA_FLAGS=...) | gem-mjx bench train arguments
-# and a table of the rows at the end. SRC=DIR in ENV runs that line with the code in DIR (a
-# git worktree of an earlier commit, carried too): the "before" of a code change, same call.
+# and a table of the rows at the end.
 # carry [".whl"]; command:
 #   MATRIX=benchmarks/matrices/perf_a.txt bash benchmarks/gpu_perf.sh
 set -uo pipefail
@@ -21,9 +20,8 @@ lines=$(grep -v '^\s*#' "$MATRIX" | grep -v '^\s*$')
 # default: 7 compiles at once on 16 host cores took 250-340 s each (PERFORMANCE.md).
 if [ -n "${PRECOMPILE:-}" ]; then
   while IFS='|' read -r label envs args; do
-    src=.; for e in $envs; do case $e in SRC=*) src=${e#SRC=};; esac; done
-    (cd "$src" && env PYTHONPATH=/tmp/site:$PWD XLA_PYTHON_CLIENT_PREALLOCATE=false ${envs//SRC=$src/} \
-      python3 -m gem_mjx.cli bench train $args compile_only=true 2>&1 | tail -1 | sed "s/^/[$label] /" | tee -a "$log") &
+    (env XLA_PYTHON_CLIENT_PREALLOCATE=false $envs python3 -m gem_mjx.cli bench train $args compile_only=true 2>&1 \
+      | tail -1 | sed "s/^/[$label] /" | tee -a "$log") &
   done <<< "$lines"
   wait
 fi
@@ -32,8 +30,7 @@ fi
 while IFS='|' read -r label envs args; do
   echo "=== $label" | tee -a "$log"
   start=$(date +%s)
-  src=.; for e in $envs; do case $e in SRC=*) src=${e#SRC=};; esac; done
-  (cd "$src" && env PYTHONPATH=/tmp/site:$PWD ${envs//SRC=$src/} python3 -m gem_mjx.cli bench train $args) 2>&1 \
+  env $envs python3 -m gem_mjx.cli bench train $args 2>&1 \
     | sed "s/^/[$label] /" | tee -a "$log" | grep -E "markdown row|stages row|rror"
   echo "[$label] wall $(( $(date +%s) - start )) s" | tee -a "$log"
 done <<< "$lines"

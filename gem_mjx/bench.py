@@ -147,7 +147,6 @@ class TrainBenchResult:
     chunk_s: float  # median wall time of one steady-state chunk
     steps_per_chunk: int  # agent steps per seed
     updates_per_chunk: int  # gradient updates per seed
-    scan_steps: int = 1  # scan steps per chunk
     peak_memory_gib: float = float("nan")  # device peak (host process peak on CPU) after the timed chunks
     stages: "StageTimes | None" = None
 
@@ -227,7 +226,7 @@ def bench_train(cfg, chunks: int = 3, stages: bool = False, compile_only: bool =
         devices=trainer.mesh.devices.size,
         model_size=cfg.model.size, utd=cfg.train.utd, device=device_name(), compile_s=compile_s,
         chunk_s=chunk_s, steps_per_chunk=trainer.steps_per_chunk,
-        updates_per_chunk=trainer.updates_per_step * trainer.scan_steps, scan_steps=trainer.scan_steps,
+        updates_per_chunk=trainer.updates_per_step * trainer.scan_steps,
         peak_memory_gib=peak_gib, stages=stage_times,
     )
 
@@ -264,15 +263,19 @@ def _median_time(compiled, args, repeats: int) -> float:
     return statistics.median(times)
 
 
+def _flops(stage) -> float | None:
+    cost = stage.cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    return float(cost["flops"]) if cost and "flops" in cost else None
+
+
 def _gflop(lowered) -> float:
     """XLA's flop count of a lowered (loop-free) computation, in GFLOP: from the lowered
     module where the backend counts it there (CPU), else from the compiled one (GPU)."""
-    for analysed in (lowered, None):
-        cost = (lowered.compile() if analysed is None else analysed).cost_analysis()
-        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-        if cost and "flops" in cost:
-            return float(cost["flops"]) / 1e9
-    return float("nan")
+    flops = _flops(lowered)
+    if flops is None:
+        flops = _flops(lowered.compile())
+    return float("nan") if flops is None else flops / 1e9
 
 
 _NOT_KERNELS = ("parameter", "get-tuple-element", "tuple", "constant", "bitcast", "after-all", "partition-id",
@@ -348,8 +351,8 @@ def bench_stages(trainer, carry, scan_step_ms: float, repeats: int = 5, calls: i
 def stage_gflops(trainer) -> tuple[float, float]:
     """XLA's flop count of one batched plan (num_envs envs) and of one update, per seed.
 
-    Lowered from the carry's shapes (nothing is allocated or compiled), loop-free: the
-    planner's iterations unrolled.
+    Lowered from the carry's shapes (nothing is allocated; compiled only where the backend
+    counts FLOPs on compiled modules alone), loop-free: the planner's iterations unrolled.
     """
     from gem_mjx.train import make_train
 

@@ -56,16 +56,8 @@ def _cmd_config(args) -> int:
 def _cmd_train(args) -> int:
     from gem_mjx import run
 
-    resume, resume_step, overwrite, rest = None, None, False, []
-    for key, raw in config_lib.parse_overrides(args.overrides):
-        if key == "resume":
-            resume = raw
-        elif key == "resume_step":
-            resume_step = config_lib.parse_value("resume_step", raw, int)
-        elif key == "overwrite":
-            overwrite = config_lib.parse_value("overwrite", raw, bool)
-        else:
-            rest.append(f"{key}={raw}")
+    options, rest = _take_options(args.overrides, {"resume": str, "resume_step": int, "overwrite": bool})
+    resume, resume_step, overwrite = options.get("resume"), options.get("resume_step"), options.get("overwrite", False)
     if resume is not None and overwrite:
         raise ConfigError("resume= and overwrite=true exclude each other")
     if resume_step is not None and resume is None:
@@ -83,6 +75,18 @@ def _cmd_train(args) -> int:
     except KeyboardInterrupt:  # a second Ctrl-C: run.train said which checkpoint is intact
         return 130
     return 1 if result.failed else 0
+
+
+def _take_options(overrides, keys: dict) -> tuple[dict, list[str]]:
+    """The command's own ``key=value`` options (typed by ``keys``) out of ``overrides``; the
+    rest, config overrides, as ``key=value`` strings."""
+    options, rest = {}, []
+    for key, raw in config_lib.parse_overrides(overrides):
+        if key in keys:
+            options[key] = raw if keys[key] is str else config_lib.parse_value(key, raw, keys[key])
+        else:
+            rest.append(f"{key}={raw}")
+    return options, rest
 
 
 def _split_items(items, keys: dict, command: str, valid: str) -> tuple[list[str], dict]:
@@ -155,18 +159,8 @@ def _cmd_bench(args) -> int:
 def _bench_train(args) -> int:
     from gem_mjx import bench
 
-    pairs = config_lib.parse_overrides(args.overrides)
-    chunks, stages, compile_only = 3, False, False
-    rest = []
-    for key, raw in pairs:
-        if key == "chunks":
-            chunks = config_lib.parse_value("chunks", raw, int)
-        elif key == "stages":
-            stages = config_lib.parse_value("stages", raw, bool)
-        elif key == "compile_only":
-            compile_only = config_lib.parse_value("compile_only", raw, bool)
-        else:
-            rest.append(f"{key}={raw}")
+    options, rest = _take_options(args.overrides, {"chunks": int, "stages": bool, "compile_only": bool})
+    chunks, stages, compile_only = options.get("chunks", 3), options.get("stages", False), options.get("compile_only", False)
     cfg = config_lib.validate(config_lib.load(rest))
     if cfg.train.algo not in config_lib.algo_config_names():
         raise ConfigError(f"algo '{cfg.train.algo}' is not available; available algos: "
