@@ -8,6 +8,12 @@ resampled within each task), over every task except reach ones, whose return ran
 (the paper does the same). Bootstrap: ``scipy.stats.bootstrap`` (several samples are
 resampled independently: that is the stratification).
 
+With ``reference=FILE.json`` (published curves, ``{"source": ..., METHOD: {TASK: {STEP:
+RETURN}}}`` as in ../shared/reference/), each row also gives every method's published return
+at the row's env steps (linear interpolation between the file's steps, none outside them)
+and the learning curves draw the published curves dashed. A task matches a file key by name,
+or for ``h1hand-<task>`` by ``<task>`` with ``-`` as ``_`` (HumanoidBench's names).
+
 Writes ``report.md``, ``learning_curves.png`` (IQM of evaluation returns over env steps with
 a 95% CI band, one line per run dir, one panel per task) and, when any run logged gate
 rates (GEM variants), ``gate_rates.png``.
@@ -94,6 +100,59 @@ def load_run(path: str | Path) -> Run:
     return Run(path, algo, task, seeds, eval_steps, eval_returns, frozen, gate_rates)
 
 
+Reference = dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]  # method -> task key -> (steps, returns)
+
+
+def load_reference(path: str | Path) -> tuple[str, Reference]:
+    """A published-curves file: its source line and each method's (steps, returns) per task."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"reference file {path} does not exist") from None
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"reference file {path} is not valid JSON ({error.msg}, line {error.lineno})") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"reference file {path} must be a JSON object {{METHOD: {{TASK: {{STEP: RETURN}}}}}}")
+    methods: Reference = {}
+    for method, tasks in raw.items():
+        if method == "source":
+            continue
+        try:
+            methods[method] = {
+                task: (np.array([int(k) for k in curve_], np.int64), np.array(list(curve_.values()), np.float64))
+                for task, curve_ in tasks.items()}
+        except (AttributeError, TypeError, ValueError):
+            raise ConfigError(f"reference file {path}: '{method}' must map TASK to {{STEP: RETURN}}"
+                              " with integer steps and numeric returns") from None
+        for steps, _ in methods[method].values():
+            if np.any(np.diff(steps) <= 0):
+                raise ConfigError(f"reference file {path}: '{method}' has steps that do not increase")
+    return str(raw.get("source", path.name)), methods
+
+
+def reference_key(task: str, tasks) -> str | None:
+    """The reference file's name for our ``task`` (see the module docstring), or None."""
+    if task in tasks:
+        return task
+    if task.startswith("h1hand-") and (short := task[len("h1hand-"):].replace("-", "_")) in tasks:
+        return short
+    return None
+
+
+def published_at(reference: Reference, task: str, step: int) -> dict[str, float]:
+    """Each method's published return for ``task`` at ``step`` (interpolated; methods whose
+    curve lacks the task or does not span the step are left out)."""
+    out = {}
+    for method, tasks in reference.items():
+        key = reference_key(task, tasks)
+        if key is not None:
+            steps, values = tasks[key]
+            if steps[0] <= step <= steps[-1]:
+                out[method] = float(np.interp(step, steps, values))
+    return out
+
+
 def iqm(scores, axis=None) -> np.ndarray:
     return stats.trim_mean(scores, 0.25, axis=axis)
 
@@ -134,6 +193,7 @@ class Row:
     iqm: float
     low: float
     high: float
+    published: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def cells(self) -> list[str]:
         return [self.algo, self.task, str(self.seeds), str(self.frozen), f"{self.step:,}",
@@ -169,9 +229,15 @@ def summarize(runs: list[Run], exclude: tuple[str, ...] = ("reach",)) -> tuple[l
     return per_task, aggregate
 
 
-def markdown_table(rows: list[Row]) -> str:
-    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
-    return "\n".join(lines + ["| " + " | ".join(r.cells()) + " |" for r in rows])
+def markdown_table(rows: list[Row], published: list[str] = ()) -> str:
+    """The rows as a markdown table, with a column per ``published`` method (blank where the
+    reference has no figure for the row)."""
+    header = HEADER + [f"published {m}" for m in published]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        extra = [f"{r.published[m]:.1f}" if m in r.published else "" for m in published]
+        lines.append("| " + " | ".join(r.cells() + extra) + " |")
+    return "\n".join(lines)
 
 
 def _panels(tasks: list[str]):
@@ -188,7 +254,7 @@ def _panels(tasks: list[str]):
     return plt, fig, dict(zip(tasks, axes.flat))
 
 
-def plot_learning_curves(runs: list[Run], path: Path) -> Path:
+def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | None = None) -> Path:
     tasks = sorted({r.task for r in runs})
     plt, fig, axes = _panels(tasks)
     for run in runs:
@@ -196,6 +262,15 @@ def plot_learning_curves(runs: list[Run], path: Path) -> Path:
         ax = axes[run.task]
         line, = ax.plot(run.eval_steps, point, label=f"{run.algo} ({run.path.name})")
         ax.fill_between(run.eval_steps, low, high, color=line.get_color(), alpha=0.25)
+    for method, curves in (reference or {}).items():
+        for task, ax in axes.items():
+            key = reference_key(task, curves)
+            if key is not None:
+                # Only the part that the runs span: published curves go to 1M steps.
+                last = max(int(r.eval_steps[-1]) for r in runs if r.task == task)
+                steps, values = curves[key]
+                keep = steps <= max(last, steps[0])
+                ax.plot(steps[keep], values[keep], "o--", markersize=3, linewidth=1, label=f"published {method}")
     for task, ax in axes.items():
         ax.set(title=task, xlabel="env steps", ylabel="eval return (IQM, 95% CI)")
         ax.legend(fontsize=7)
@@ -229,29 +304,35 @@ def plot_gate_rates(runs: list[Run], path: Path) -> Path | None:
     return path
 
 
-def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("reach",), echo=print) -> dict:
+def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("reach",), echo=print,
+           reference: str | Path | None = None) -> dict:
     """Write the report of ``run_dirs`` into ``out``; return its parts."""
     if not run_dirs:
         raise ConfigError("report needs at least one RUN_DIR")
     runs = [load_run(d) for d in run_dirs]
+    source, curves_ref = load_reference(reference) if reference is not None else ("", {})
     per_task, aggregate = summarize(runs, tuple(exclude))
+    for row in per_task:
+        row.published = published_at(curves_ref, row.task, row.step)
+    methods = [m for m in curves_ref if any(m in r.published for r in per_task)]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    curves = plot_learning_curves(runs, out / "learning_curves.png")
+    curves = plot_learning_curves(runs, out / "learning_curves.png", curves_ref)
     gates = plot_gate_rates(runs, out / "gate_rates.png")
     excluded = ", ".join(exclude) if exclude else "none"
     text = [
         "# Results", "",
         f"Final evaluation return per seed; IQM with {CONFIDENCE:.0%} percentile bootstrap CI"
         f" ({RESAMPLES} resamples). Run dirs: " + ", ".join(f"`{r.path}`" for r in runs), "",
-        "## Per task", "", markdown_table(per_task), "",
+        "## Per task", "", markdown_table(per_task, methods), "",
+        *([f"Published: {source} (`{reference}`), interpolated at each row's env steps.", ""] if reference else []),
         f"## Aggregate (stratified bootstrap over tasks; excluded: {excluded})", "", markdown_table(aggregate), "",
         "## Learning curves", "", f"![learning curves]({curves.name})", "",
     ]
     if gates is not None:
         text += ["## Gate pass rates", "", f"![gate rates]({gates.name})", ""]
     (out / "report.md").write_text("\n".join(text))
-    echo(markdown_table(per_task))
+    echo(markdown_table(per_task, methods))
     if aggregate:
         echo(f"aggregate (excluded: {excluded}):")
         echo(markdown_table(aggregate))

@@ -130,3 +130,49 @@ def test_report_command_prints_the_table(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "| gem | humanoid-walk | 4 | 0 | 3,000 | 25.0 |" in printed
     assert (tmp_path / "out" / "report.md").exists() and (tmp_path / "out" / "learning_curves.png").exists()
+
+
+def _write_reference(path):
+    path.write_text(json.dumps({
+        "source": "test curves",
+        "TD-MPC2": {"cartpole-swingup": {"1000": 100.0, "5000": 500.0}, "stand": {"1000": 10.0, "3000": 30.0}},
+        "BMPC": {"stand": {"2000": 200.0, "4000": 400.0}, "balance_hard": {"1000": 1.0, "9000": 9.0}},
+    }))
+    return path
+
+
+def test_reference_figures_are_interpolated_at_each_rows_steps(tmp_path):
+    runs = [_write_run(tmp_path / "a", "gem", "cartpole-swingup", [300.0, 310.0, 320.0]),
+            _write_run(tmp_path / "b", "gem", "h1hand-stand", [50.0, 60.0, 70.0]),
+            _write_run(tmp_path / "c", "gem", "h1hand-balance-hard", [5.0, 6.0])]
+    ref = _write_reference(tmp_path / "ref.json")
+    out = report.report(runs, out=tmp_path / "r", echo=lambda *_: None, reference=ref)
+    rows = {r.task: r.published for r in out["per_task"]}
+    # Every row ends at 3000 steps: 100 + (500 - 100) * (3000 - 1000) / 4000 = 300 for TD-MPC2.
+    assert rows["cartpole-swingup"] == {"TD-MPC2": 300.0}
+    # h1hand-stand is HumanoidBench's "stand"; BMPC: 200 + 200 * 1000 / 2000 = 300 at 3000.
+    assert rows["h1hand-stand"] == {"TD-MPC2": 30.0, "BMPC": 300.0}
+    assert rows["h1hand-balance-hard"] == {"BMPC": 3.0}
+    text = (tmp_path / "r" / "report.md").read_text()
+    assert "| published TD-MPC2 | published BMPC |" in text and "test curves" in text
+    assert "| 300.0 |  |" in text  # cartpole has no BMPC figure: a blank cell
+
+
+def test_reference_outside_the_published_steps_is_left_out(tmp_path):
+    run = _write_run(tmp_path / "a", "gem", "h1hand-stand", [50.0, 60.0], steps=(500, 1000))
+    ref = _write_reference(tmp_path / "ref.json")
+    out = report.report([run], out=tmp_path / "r", echo=lambda *_: None, reference=ref)
+    assert out["per_task"][0].published == {"TD-MPC2": 10.0}  # BMPC starts at 2000
+
+
+def test_bad_reference_files_are_one_line_errors(tmp_path, capsys):
+    run = _write_run(tmp_path / "a", "gem", "cartpole-swingup", [1.0, 2.0])
+    (tmp_path / "bad.json").write_text("{not json")
+    (tmp_path / "shape.json").write_text(json.dumps({"TD-MPC2": {"cartpole-swingup": {"late": 3}}}))
+    (tmp_path / "order.json").write_text(json.dumps({"TD-MPC2": {"cartpole-swingup": {"200": 3, "100": 4}}}))
+    for name, message in (("missing.json", "does not exist"), ("bad.json", "not valid JSON"),
+                          ("shape.json", "integer steps"), ("order.json", "do not increase")):
+        assert cli.main(["report", str(run), f"out={tmp_path / 'r'}", f"reference={tmp_path / name}"]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "r").exists()  # nothing written on bad input
