@@ -325,6 +325,7 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
     first_index = step // steps_per_chunk
     compiled = None
     eval_returns = None
+    estimated = False
     try:
         with _StopFlag() as stop, bar:
             for index in range(first_index, chunks):
@@ -333,8 +334,10 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
                     compile_start = time.perf_counter()
                     compiled = trainer.chunk.lower(carry).compile()
                     extra = {"compile_s": round(time.perf_counter() - compile_start, 3)}
+                chunk_start = time.perf_counter()
                 carry, summary = compiled(carry)
                 summary = jax.device_get(summary)
+                chunk_s = time.perf_counter() - chunk_start
                 if extra is not None:
                     extra.update(peak_memory(trainer))
                 note_frozen(summary)
@@ -349,13 +352,13 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
                 if eval_returns is not None and cfg.logging.record:
                     record_evaluation(step)
                 bar.update(step, wall, last_eval)
-                if index == first_index:
-                    first_chunk_done = time.perf_counter()
-                elif index == first_index + 1 and chunks - first_index > 2:
-                    # The first chunk includes compilation: estimate from the second one.
-                    per_chunk = time.perf_counter() - first_chunk_done
-                    echo(f"steady state: {steps_per_chunk / per_chunk:,.0f} steps/s per seed; estimated total"
-                         f" {(wall + per_chunk * (chunks - index - 1)) / 3600:.2f} h (evaluations add to it)")
+                if not estimated and index > first_index and previous >= trainer.seed_steps and index < chunks - 1:
+                    # A chunk of learning steps only: not the first (warm-up), not the seed phase (no
+                    # updates) nor the one that ends it (pretraining); evaluations are left out.
+                    estimated = True
+                    echo(f"steady state (steps {previous}-{step}, after the seed phase): "
+                         f"{steps_per_chunk / chunk_s:,.0f} steps/s per seed; estimated total"
+                         f" {(wall + chunk_s * (chunks - index - 1)) / 3600:.2f} h (evaluations add to it)")
                 if on_chunk is not None:
                     on_chunk(index)
                 due = index == chunks - 1 or stop.requested or (every > 0 and step // every > previous // every)

@@ -210,6 +210,10 @@ def test_a_failing_checkpoint_write_stops_cleanly_and_keeps_the_previous(tmp_pat
     assert result.stopped and result.steps == 400
     assert checkpoint.steps_on_disk(run_dir) == [200]
     assert any("No space left on device" in m and "kept" in m for m in messages), messages
+    # The speed estimate is taken once, on a chunk after the seed phase of 100 steps (whose
+    # chunks run no updates and would overstate the speed).
+    steady = [m for m in messages if m.startswith("steady state")]
+    assert len(steady) == 1 and int(steady[0].split("steps ")[1].split("-")[0]) >= 100, steady
 
 
 def test_nonfinite_env_is_reset_counted_and_kept_out_of_the_replay(tmp_path):
