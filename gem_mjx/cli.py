@@ -8,7 +8,7 @@
     gem-mjx bench env task=NAME num_envs=N [steps=100 repeats=5 ...]
     gem-mjx bench train algo=tdmpc2 task=NAME num_envs=N seeds=S [chunks=3 stages=false ...]
     gem-mjx bench hardware              matmul rates and kernel launch cost of the device
-    gem-mjx report RUN_DIR [RUN_DIR ...] [out=DIR exclude=reach reference=FILE.json]
+    gem-mjx report RUN_DIR [RUN_DIR ...] [out=DIR exclude=reach reference=FILE.json at=STEP]
     gem-mjx record RUN_DIR [episodes=1 seed=I out=FILE.rrd] | --from-npz FILE.npz [out=FILE.rrd]
 
 Errors in arguments print one line ``gem-mjx: error: ...`` and exit with status 2.
@@ -106,11 +106,12 @@ def _split_items(items, keys: dict, command: str, valid: str) -> tuple[list[str]
 def _cmd_report(args) -> int:
     from gem_mjx import report
 
-    dirs, options = _split_items(args.items, {"out": str, "exclude": str, "reference": str}, "report",
-                                 "out=DIR, exclude=SUFFIX[,SUFFIX] (or none), reference=FILE.json")
+    dirs, options = _split_items(args.items, {"out": str, "exclude": str, "reference": str, "at": int}, "report",
+                                 "out=DIR, exclude=SUFFIX[,SUFFIX] (or none), reference=FILE.json, at=STEP")
     exclude = options.get("exclude", "reach")
     exclude = () if exclude in ("", "none") else tuple(exclude.split(","))
-    report.report(dirs, out=options.get("out", "report"), exclude=exclude, reference=options.get("reference"))
+    report.report(dirs, out=options.get("out", "report"), exclude=exclude, reference=options.get("reference"),
+                  at=options.get("at"))
     return 0
 
 
@@ -275,8 +276,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "report",
         help="IQM with 95%% bootstrap CIs, learning curves and gate rates from run dirs",
-        description="gem-mjx report RUN_DIR [RUN_DIR ...] [out=report exclude=reach reference=FILE.json]: per-task and aggregate"
-        " IQM of final evaluation returns (stratified bootstrap), report.md, learning_curves.png, gate_rates.png",
+        description="gem-mjx report RUN_DIR [RUN_DIR ...] [out=report exclude=reach reference=FILE.json at=STEP]:"
+        " per-task and aggregate IQM of final evaluation returns (stratified bootstrap), report.md,"
+        " learning_curves.png, gate_rates.png",
     )
     p.add_argument("items", nargs="+", metavar="RUN_DIR|key=value")
     p.set_defaults(func=_cmd_report)

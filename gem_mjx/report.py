@@ -52,12 +52,18 @@ class Run:
     @property
     def final_returns(self) -> np.ndarray:
         """Each seed's last evaluation return (float[S]; NaN if it never evaluated)."""
-        out = np.full(len(self.seeds), np.nan)
+        return self.returns_at(None)[0]
+
+    def returns_at(self, step: int | None) -> tuple[np.ndarray, int]:
+        """Each seed's return at its last evaluation at or before ``step`` (None: its last),
+        float[S] with NaN where there is none, and the latest env step among those used."""
+        out, used = np.full(len(self.seeds), np.nan), []
         for i, row in enumerate(self.eval_returns):
-            done = np.flatnonzero(np.isfinite(row))
+            done = np.flatnonzero(np.isfinite(row) & (self.eval_steps <= (step if step is not None else np.inf)))
             if done.size:
                 out[i] = row[done[-1]]
-        return out
+                used.append(int(self.eval_steps[done[-1]]))
+        return out, max(used, default=0)
 
 
 def load_run(path: str | Path) -> Run:
@@ -203,20 +209,23 @@ class Row:
 HEADER = ["algo", "task", "seeds", "frozen", "env steps", "IQM", "95% CI"]
 
 
-def summarize(runs: list[Run], exclude: tuple[str, ...] = ("reach",)) -> tuple[list[Row], list[Row]]:
+def summarize(runs: list[Run], exclude: tuple[str, ...] = ("reach",),
+              at: int | None = None) -> tuple[list[Row], list[Row]]:
     """Per-(algo, task) rows (run dirs of the same pair pool their seeds) and per-algo
-    aggregate rows over tasks whose name does not end in one of ``exclude``."""
+    aggregate rows over tasks whose name does not end in one of ``exclude``; each seed
+    scores its last evaluation (at or before env step ``at`` when given)."""
     groups: dict[tuple[str, str], list[Run]] = {}
     for run in runs:
         groups.setdefault((run.algo, run.task), []).append(run)
     per_task, scores = [], {}
     for (algo, task), members in sorted(groups.items()):
-        final = np.concatenate([r.final_returns for r in members])
+        scored = [r.returns_at(at) for r in members]
+        final = np.concatenate([returns for returns, _ in scored])
         final = final[np.isfinite(final)]
         if not final.size:
             continue
         point, low, high = iqm_with_ci([final])
-        step = min(int(r.eval_steps[-1]) for r in members)
+        step = min(used for _, used in scored)
         per_task.append(Row(algo, task, final.size, sum(len(r.frozen) for r in members), step, point, low, high))
         if not task.split("-")[-1] in exclude:
             scores.setdefault(algo, []).append((task, final, step))
@@ -305,13 +314,18 @@ def plot_gate_rates(runs: list[Run], path: Path) -> Path | None:
 
 
 def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("reach",), echo=print,
-           reference: str | Path | None = None) -> dict:
+           reference: str | Path | None = None, at: int | None = None) -> dict:
     """Write the report of ``run_dirs`` into ``out``; return its parts."""
     if not run_dirs:
         raise ConfigError("report needs at least one RUN_DIR")
     runs = [load_run(d) for d in run_dirs]
     source, curves_ref = load_reference(reference) if reference is not None else ("", {})
-    per_task, aggregate = summarize(runs, tuple(exclude))
+    if at is not None and at <= 0:
+        raise ConfigError(f"at must be a positive number of env steps, got {at}")
+    per_task, aggregate = summarize(runs, tuple(exclude), at)
+    if not per_task:
+        raise ConfigError(f"no run evaluated at or before env step {at}: the first evaluations are at "
+                          + ", ".join(sorted({f"{int(r.eval_steps[0]):,}" for r in runs})))
     for row in per_task:
         row.published = published_at(curves_ref, row.task, row.step)
     methods = [m for m in curves_ref if any(m in r.published for r in per_task)]
@@ -322,10 +336,13 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     excluded = ", ".join(exclude) if exclude else "none"
     text = [
         "# Results", "",
-        f"Final evaluation return per seed; IQM with {CONFIDENCE:.0%} percentile bootstrap CI"
-        f" ({RESAMPLES} resamples). Run dirs: " + ", ".join(f"`{r.path}`" for r in runs), "",
+        ("Final evaluation return per seed" if at is None else
+         f"Each seed's last evaluation return at or before env step {at:,}")
+        + f"; IQM with {CONFIDENCE:.0%} percentile bootstrap CI ({RESAMPLES} resamples). Run dirs: "
+        + ", ".join(f"`{r.path}`" for r in runs), "",
         "## Per task", "", markdown_table(per_task, methods), "",
-        *([f"Published: {source} (`{reference}`), interpolated at each row's env steps.", ""] if reference else []),
+        *([f"Published: {source} (`{reference}`), interpolated at each row's env steps.", ""]
+          if reference else []),
         f"## Aggregate (stratified bootstrap over tasks; excluded: {excluded})", "", markdown_table(aggregate), "",
         "## Learning curves", "", f"![learning curves]({curves.name})", "",
     ]

@@ -176,3 +176,20 @@ def test_bad_reference_files_are_one_line_errors(tmp_path, capsys):
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1
     assert not (tmp_path / "r").exists()  # nothing written on bad input
+
+
+def test_at_scores_each_seed_at_its_last_evaluation_up_to_that_step(tmp_path, capsys):
+    finals = [300.0, 330.0, 360.0, 390.0]
+    run = _write_run(tmp_path / "a", "gem", "h1hand-stand", finals)
+    ref = _write_reference(tmp_path / "ref.json")
+    out = report.report([run], out=tmp_path / "r", echo=lambda *_: None, reference=ref, at=2500)
+    row = out["per_task"][0]
+    # Evaluations at 1000, 2000, 3000 rise linearly to the finals: at 2500 the 2000 one counts.
+    assert row.step == 2000
+    np.testing.assert_allclose(row.iqm, _iqm_direct([f * 2 / 3 for f in finals]), rtol=1e-12)
+    assert row.published == {"TD-MPC2": 20.0, "BMPC": 200.0}
+    assert "at or before env step 2,500; IQM with 95% percentile bootstrap CI (2000 resamples)" in (
+        tmp_path / "r" / "report.md").read_text()
+    assert cli.main(["report", str(run), f"out={tmp_path / 'r2'}", "at=500"]) == 2
+    err = capsys.readouterr().err
+    assert "no run evaluated at or before env step 500" in err and "1,000" in err
