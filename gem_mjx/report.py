@@ -275,10 +275,10 @@ def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | Non
         for task, ax in axes.items():
             key = reference_key(task, curves)
             if key is not None:
-                # Only the part that the runs span: published curves go to 1M steps.
+                # The part that the runs span and the next published point (curves go to 1M steps).
                 last = max(int(r.eval_steps[-1]) for r in runs if r.task == task)
                 steps, values = curves[key]
-                keep = steps <= max(last, steps[0])
+                keep = steps <= steps[min(np.searchsorted(steps, last), steps.size - 1)]
                 ax.plot(steps[keep], values[keep], "o--", markersize=3, linewidth=1, label=f"published {method}")
     for task, ax in axes.items():
         ax.set(title=task, xlabel="env steps", ylabel="eval return (IQM, 95% CI)")
