@@ -8,4 +8,4 @@ export SKIP_INSTALL=1 MATRIX=${MATRIX:-benchmarks/matrices/perf_seeds_ratio.txt}
 nvidia-smi --query-gpu=name --format=csv,noheader | grep -q H100 && export HARDWARE=
 timeout -s TERM "${PERF_S:-470}" bash benchmarks/gpu_perf.sh
 bash benchmarks/gpu_learning_start.sh
-sleep 20; tail -3 /tmp/gem_runs/*.log
+sleep 20; for f in /tmp/gem_runs/*.log; do tail -n 3 "$f"; done
