@@ -15,11 +15,13 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 python3 -c "import jax; print('jax', jax.__version__)" | tee -a "$log"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 lines=$(grep -v '^\s*#' "$MATRIX" | grep -v '^\s*$')
-# PRECOMPILE=1: compile every line's training chunk at once, in parallel processes, into the
-# persistent cache; the timed runs then load it (their "compile s" is the cache load). Off by
-# default: 7 compiles at once on 16 host cores took 250-340 s each (PERFORMANCE.md).
+# PRECOMPILE=1: compile the lines' training chunks ahead, PRECOMPILE_JOBS (default 2) processes
+# at a time, into the persistent cache; the timed runs then load it (their "compile s" is the
+# cache load). Off by default; 7 compiles at once on 16 host cores took 250-340 s each against
+# about 80 s alone (PERFORMANCE.md), so keep the jobs few.
 if [ -n "${PRECOMPILE:-}" ]; then
   while IFS='|' read -r label envs args; do
+    while [ "$(jobs -rp | wc -l)" -ge "${PRECOMPILE_JOBS:-2}" ]; do wait -n; done
     (env XLA_PYTHON_CLIENT_PREALLOCATE=false $envs python3 -m gem_mjx.cli bench train $args compile_only=true 2>&1 \
       | tail -1 | sed "s/^/[$label] /" | tee -a "$log") &
   done <<< "$lines"
