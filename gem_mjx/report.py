@@ -323,7 +323,7 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     if at is not None and at <= 0:
         raise ConfigError(f"at must be a positive number of env steps, got {at}")
     per_task, aggregate = summarize(runs, tuple(exclude), at)
-    if not per_task:
+    if at is not None and not per_task:
         raise ConfigError(f"no run evaluated at or before env step {at}: the first evaluations are at "
                           + ", ".join(sorted({f"{int(r.eval_steps[0]):,}" for r in runs})))
     for row in per_task:
