@@ -194,3 +194,17 @@ def test_replay_that_cannot_fit_is_refused_with_its_size(tmp_path):
 def test_memory_figures_use_the_unit_they_fill():
     assert [run.format_bytes(n) for n in (3 * 2**30, 5.5 * 2**20, 2048, 12)] == ["3.00 GiB", "5.50 MiB", "2.00 KiB",
                                                                                 "12 B"]
+
+
+def test_replay_is_written_in_place_in_the_compiled_chunk(trained):
+    """Donation and in-place writes: the compiled chunk never copies a replay-sized buffer
+    (a copy per scan step would cost a full pass over the replay on every env step)."""
+    import re
+
+    carry = trained.carry
+    shapes = {x.shape for x in jax.tree.leaves(carry.seeds.replay) if x.size >= 20000}
+    assert shapes, "the replay's large leaves"
+    pattern = re.compile(r"= \w+\[(%s)\]\S* copy(-start)?\(" % "|".join(",".join(map(str, s)) for s in shapes))
+    hlo = trained.trainer.chunk.lower(carry).compile().as_text()
+    copies = [line.strip()[:200] for line in hlo.splitlines() if pattern.search(line)]
+    assert not copies, copies
