@@ -17,7 +17,9 @@ Errors in arguments print one line ``gem-mjx: error: ...`` and exit with status 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 import yaml
 
@@ -296,9 +298,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Commands that compile: they read and fill JAX's persistent compilation cache, so that a
+# second run of the same program (a resume, a repeated sweep) skips its compile (80-160 s for
+# the 5M GEM-MPC chunk on a GPU).
+_COMPILING_COMMANDS = ("train", "bench", "record")
+
+
+def compilation_cache_dir(environ=os.environ) -> str | None:
+    """Where the CLI keeps compiled programs: JAX's own ``JAX_COMPILATION_CACHE_DIR`` if set
+    (JAX then applies it itself), else ``GEM_MJX_JAX_CACHE`` (``off`` disables the cache), else
+    ``~/.cache/gem-mjx/jax``. None: leave JAX's configuration alone."""
+    if environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    chosen = environ.get("GEM_MJX_JAX_CACHE")
+    if chosen is not None:
+        return None if chosen.strip().lower() in ("", "off", "none", "0") else chosen
+    return str(Path.home() / ".cache" / "gem-mjx" / "jax")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command in _COMPILING_COMMANDS and (cache := compilation_cache_dir()) is not None:
+        import jax
+
+        if not jax.config.jax_compilation_cache_dir:  # a caller's (the tests') setting wins
+            jax.config.update("jax_compilation_cache_dir", cache)
     try:
         return args.func(args)
     except ConfigError as err:

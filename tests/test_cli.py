@@ -1,3 +1,4 @@
+import os
 import shutil
 import subprocess
 import sys
@@ -116,3 +117,24 @@ def test_bench_train_rejects_bad_input(capsys):
     assert code == 2 and "chunks must be a positive integer" in err
     code, _, err = run_cli(capsys, "bench", "train", "algo=nope")
     assert code == 2 and "unknown algo 'nope'; valid algos: bmpc, gem" in err
+
+
+def test_compilation_cache_dir_follows_the_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert cli.compilation_cache_dir({}) == str(tmp_path / ".cache" / "gem-mjx" / "jax")
+    assert cli.compilation_cache_dir({"GEM_MJX_JAX_CACHE": "/data/jc"}) == "/data/jc"
+    for off in ("off", "", "0", "none"):
+        assert cli.compilation_cache_dir({"GEM_MJX_JAX_CACHE": off}) is None
+    # JAX's own variable: JAX applies it, the CLI leaves it alone.
+    assert cli.compilation_cache_dir({"JAX_COMPILATION_CACHE_DIR": "/x", "GEM_MJX_JAX_CACHE": "/y"}) is None
+
+
+def test_compiling_commands_fill_the_persistent_cache(tmp_path):
+    cache = tmp_path / "jc"
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env.update(GEM_MJX_JAX_CACHE=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    argv = [sys.executable, "-m", "gem_mjx.cli", "bench", "env", "task=pendulum-swingup", "num_envs=2", "steps=5",
+            "repeats=1"]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert cache.is_dir() and any(cache.iterdir()), "no compiled program was cached"
