@@ -17,8 +17,8 @@ export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE
 lines=$(grep -v '^\s*#' "$MATRIX" | grep -v '^\s*$')
 # PRECOMPILE=1: compile the lines' training chunks ahead, PRECOMPILE_JOBS (default 2) processes
 # at a time, into the persistent cache; the timed runs then load it (their "compile s" is the
-# cache load). Off by default; 7 compiles at once on 16 host cores took 250-340 s each against
-# about 80 s alone (PERFORMANCE.md), so keep the jobs few.
+# cache load). Off by default: on the H100 machine two at a time took 153-182 s each against
+# 82 s alone, and a cached chunk still takes 24-27 s to load (PERFORMANCE.md).
 if [ -n "${PRECOMPILE:-}" ]; then
   while IFS='|' read -r label envs args; do
     while [ "$(jobs -rp | wc -l)" -ge "${PRECOMPILE_JOBS:-2}" ]; do wait -n; done

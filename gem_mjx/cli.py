@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 
 from gem_mjx import config as config_lib
-from gem_mjx.config import ConfigError
+from gem_mjx.config import Config, ConfigError
 
 _BENCH_ENV_KEYS = {"task": str, "num_envs": int, "steps": int, "repeats": int, "seed": int, "autoreset": bool}
 
@@ -159,15 +159,22 @@ def _cmd_bench(args) -> int:
     return 0 if result.finite else 1
 
 
-def _bench_train(args) -> int:
-    from gem_mjx import bench
-
-    options, rest = _take_options(args.overrides, {"chunks": int, "stages": bool, "compile_only": bool})
-    chunks, stages, compile_only = options.get("chunks", 3), options.get("stages", False), options.get("compile_only", False)
+def bench_train_arguments(overrides) -> tuple[Config, dict]:
+    """The validated config and the options (chunks, stages, compile_only) of ``bench train``."""
+    options, rest = _take_options(overrides, {"chunks": int, "stages": bool, "compile_only": bool})
+    options = {"chunks": 3, "stages": False, "compile_only": False, **options}
     cfg = config_lib.validate(config_lib.load(rest))
     if cfg.train.algo not in config_lib.algo_config_names():
         raise ConfigError(f"algo '{cfg.train.algo}' is not available; available algos: "
                           + ", ".join(config_lib.algo_config_names()))
+    return cfg, options
+
+
+def _bench_train(args) -> int:
+    from gem_mjx import bench
+
+    cfg, options = bench_train_arguments(args.overrides)
+    chunks, stages, compile_only = options["chunks"], options["stages"], options["compile_only"]
     if compile_only:
         print(f"compiled the training chunk in {bench.bench_train(cfg, compile_only=True):.1f} s")
         return 0

@@ -3,13 +3,15 @@ matmuls change only the matmul, and the kernel count read from compiled HLO foll
 program."""
 
 import dataclasses
+import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gem_mjx import agent, bench
+from gem_mjx import agent, bench, cli
 from gem_mjx import config as config_lib
 
 
@@ -96,3 +98,21 @@ def test_shared_latent_gate_q_cuts_the_update_flops():
                                                    f"shared_latent_q={shared}"]))
         flops[shared] = bench.stage_gflops(make_train(cfg, make_env(cfg)))[1]
     assert 0 < flops["true"] < 0.95 * flops["false"], flops
+
+
+MATRICES = sorted((Path(__file__).resolve().parents[1] / "benchmarks" / "matrices").glob("*.txt"))
+
+
+@pytest.mark.parametrize("matrix", MATRICES, ids=lambda p: p.name)
+def test_every_line_of_the_gpu_benchmark_matrices_is_a_valid_bench_train_command(matrix):
+    # A typo in a matrix line costs a device call; catch it here, where it is free.
+    lines = [ln for ln in matrix.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    assert lines
+    labels = []
+    for line in lines:
+        label, envs, args = (part.strip() for part in line.split("|"))
+        labels.append(label)
+        assert label and all(re.fullmatch(r"[A-Z_]+=\S+", e) for e in envs.split()), line
+        cfg, options = cli.bench_train_arguments(args.split())
+        assert options["chunks"] >= 1 and cfg.logging.log_every >= cfg.env.num_envs, line
+    assert len(set(labels)) == len(labels), f"repeated labels in {matrix.name}"
