@@ -21,6 +21,7 @@ lines=$(grep -v '^\s*#' "$MATRIX" | grep -v '^\s*$')
 # 82 s alone, and a cached chunk still takes 24-27 s to load (PERFORMANCE.md).
 if [ -n "${PRECOMPILE:-}" ]; then
   while IFS='|' read -r label envs args; do
+    [ -n "$label" ] || continue
     while [ "$(jobs -rp | wc -l)" -ge "${PRECOMPILE_JOBS:-2}" ]; do wait -n; done
     (env XLA_PYTHON_CLIENT_PREALLOCATE=false $envs python3 -m gem_mjx.cli bench train $args compile_only=true 2>&1 \
       | tail -1 | sed "s/^/[$label] /" | tee -a "$log") &
@@ -30,6 +31,7 @@ fi
 [ -n "${PRECOMPILE_ONLY:-}" ] && exit 0
 [ -n "${HARDWARE-1}" ] && python3 -m gem_mjx.cli bench hardware 2>&1 | tee -a "$log" | grep -E "row|rror"
 while IFS='|' read -r label envs args; do
+  [ -n "$label" ] || continue  # an empty matrix
   echo "=== $label" | tee -a "$log"
   start=$(date +%s)
   env $envs python3 -m gem_mjx.cli bench train $args 2>&1 \

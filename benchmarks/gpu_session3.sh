@@ -10,7 +10,8 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export SKIP_INSTALL=1 MATRIX=${MATRIX:-benchmarks/matrices/perf_seeds_ratio.txt}
 # The hardware tables exist for the H100 and the H200 (PERFORMANCE.md); another card gets its own.
 nvidia-smi --query-gpu=name --format=csv,noheader | grep -qE "H100|H200" && export HARDWARE=
-timeout -s TERM "${PERF_S:-470}" bash benchmarks/gpu_perf.sh
+# MATRIX=none: no performance lines, only the learning runs.
+[ "$MATRIX" = none ] || timeout -s TERM "${PERF_S:-470}" bash benchmarks/gpu_perf.sh
 [ -n "${RUNS:-}" ] || exit 0
 bash benchmarks/gpu_learning_start.sh
 sleep 20; for f in /tmp/gem_runs/*.log; do tail -n 3 "$f"; done
