@@ -174,6 +174,9 @@ def test_existing_run_dir_is_refused_before_any_work(trained):
 
 def test_sigint_stops_after_the_current_chunk_and_keeps_metrics(trained, tmp_path):
     cfg = config.load(TRAIN_ARGS + [f"run_dir={tmp_path / 'interrupted'}"])
+    # Whatever handlers the process started with (a shell's background job starts with SIGINT
+    # ignored, not with Python's default) must be back after the run.
+    handlers_before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     result = run.train(cfg, echo=lambda *_: None,
                        on_chunk=lambda i: os.kill(os.getpid(), signal.SIGINT) if i == 0 else None)
     assert result.stopped and result.steps == 1000
@@ -181,7 +184,7 @@ def test_sigint_stops_after_the_current_chunk_and_keeps_metrics(trained, tmp_pat
     assert [r["step"] for r in records] == [1000, 1000]  # the chunk (then a checkpoint, no extra evaluation)
     assert all(r.get("loss/value") is not None for r in records)
     assert (result.run_dir / "checkpoints" / "1000").is_dir()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert {s: signal.getsignal(s) for s in handlers_before} == handlers_before
 
 
 def test_replay_that_cannot_fit_is_refused_with_its_size(tmp_path):
