@@ -83,6 +83,17 @@ class Env(abc.ABC):
     def unwrapped(self) -> "Env":
         return self
 
+    @property
+    def suite(self) -> str:
+        """The benchmark suite of the task: ``"dmc"`` or ``"humanoidbench"`` (the suites set
+        some training defaults differently, e.g. the seed phase)."""
+        return "dmc"
+
+    @property
+    def can_terminate(self) -> bool:
+        """Whether an episode can end before its time limit (a fall): ``terminated`` can be true."""
+        return False
+
 
 def match_dtypes(new: Any, like: Any) -> Any:
     """Cast every leaf of ``new`` to the dtype of the same leaf in ``like``.

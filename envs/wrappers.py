@@ -55,6 +55,14 @@ class Wrapper(Env):
     def unwrapped(self) -> Env:
         return self.env.unwrapped
 
+    @property
+    def suite(self) -> str:
+        return self.env.suite
+
+    @property
+    def can_terminate(self) -> bool:
+        return self.env.can_terminate
+
     def __getattr__(self, name):
         # Only reached for attributes not found normally (e.g. mj_model, reward_range).
         if name == "env":

@@ -60,10 +60,19 @@ class ModelConfig:
     vmax: float = 10.0
     simnorm_dim: int = 8
     dropout: float = 0.01
-    log_std_min: float = -10.0
-    log_std_max: float = 2.0
+    # Pre-squash log-std range of the policies. GEM-MPC / PO-MPC / BMPC (the defaults): [-3, 1],
+    # BMPC's. These policies model the planner, whose std never falls below planner.min_std =
+    # 0.05 = e^-3; a narrower floor (TD-MPC2's -10, configs/tdmpc2.yaml) lets the forward KL from
+    # a plan at an action bound to pi_reg grow without limit (the h1hand-stand divergence).
+    log_std_min: float = -3.0
+    log_std_max: float = 1.0
     # "bfloat16": matmuls in bf16 (float32 parameters and accumulation, float32 everywhere else).
     matmul_dtype: str = "float32"
+    # TD-MPC2's termination head: predicts from each latent whether the episode terminated on
+    # reaching it (binary cross-entropy on `terminated`, optim.termination_coef), and planning
+    # stops rewards and the bootstrap after the first predicted termination (> 0.5). None: on
+    # for tasks that can terminate (HumanoidBench), off for those that cannot (DMC).
+    termination: bool | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,6 +117,7 @@ class OptimConfig:
     consistency_coef: float = 20.0
     reward_coef: float = 0.1
     value_coef: float = 0.1
+    termination_coef: float = 1.0
     entropy_coef: float = 1e-4
     discount_min: float = 0.95
     discount_max: float = 0.995
@@ -128,10 +138,14 @@ class AgentConfig:
     # pi_s objective: "kl_regularized" (eq:pompc_policy_update with pi_reg, Q_s on the soft
     # target eq:pompc_regQ_update) or "max_entropy" (TD-MPC2's, only with sampling_policies=[s]).
     pi_s_objective: str = "kl_regularized"
-    # lambda of eq:pompc_policy_update, eq:pompc_regQ_update and eq:reg_gating, applied to Q
-    # divided by the running scale (as TD-MPC2 normalizes Q in its policy loss). PO-MPC's own
-    # value was not available to us: 0.01 is our choice, see README.
-    kl_coef: float = 0.01
+    # lambda of eq:pompc_policy_update, eq:pompc_regQ_update and eq:reg_gating, in reward units
+    # per action dimension: pi_s maximizes Q - kl_coef * mean_d KL_d(pi_s || pi_reg), the soft
+    # target subtracts kl_coef / A times the summed log-ratio, and the reg gate's temperature is
+    # kl_coef / A (the coefficient of the summed KL, as eq:KLRL_elbo needs). Per dimension so
+    # that the pull of pi_reg on pi_s does not grow with the action dimension (61 on h1hand);
+    # fixed in reward units so that no running scale of Q feeds back into Q's own target.
+    # PO-MPC's value was not available to us: see README for how this one was chosen.
+    kl_coef: float = 1.0
     # Divergence pi_bc minimizes to the stored plans: "reverse" KL(pi_bc || pi_P) (eq:rkl_loss;
     # BMPC's direction too) or "forward" KL(pi_P || pi_bc).
     bc_divergence: str = "reverse"
@@ -140,15 +154,25 @@ class AgentConfig:
     bc_coef: float = 1.0
     # Entropy bonus of pi_bc, times TD-MPC2's scaled entropy (BMPC: 1e-4; GEM: none).
     bc_entropy_coef: float = 0.0
+    # Divide pi_bc's KL to the plans by its running 5-95 percentile range (BMPC's policy loss).
+    bc_kl_scale: bool = False
     # Decentralized MPPI, per branch: policy trajectories (n_bias) and elites; each branch gets
     # planner.num_samples / 2 candidates (TD-MPC2's 24 and 64 split over two branches).
     branch_pi_trajs: int = 12
     branch_elites: int = 32
+    # The stored planning target's first-action mean: "mean", the selected branch's MPPI mean
+    # (the paper's a_P), or "elite", the elite that the executed action was drawn around (BMPC).
+    # Its std is the MPPI std either way.
+    plan_target: str = "mean"
     # Lazy reanalyze (BMPC): every reanalyze_interval updates (0: never) re-plan the first
     # reanalyze_batch sampled sub-trajectories at each of their H states and write the new
     # first-action (mean, std) back into the replay buffer.
     reanalyze_interval: int = 0
     reanalyze_batch: int = 20
+    # The policies' log-std range while they propose trajectories for reanalyze (BMPC explores
+    # wider there: [-2, 1] against its acting range [-3, 1]); none: their own model range.
+    reanalyze_log_std_min: float | None = None
+    reanalyze_log_std_max: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,8 +209,13 @@ class TrainConfig:
     devices: int | None = None
     # Gradient updates per agent step: a scan step does num_envs * utd updates.
     utd: float = 1.0
-    # None: max(1000, 5 * episode_length) random steps (TD-MPC2).
+    # Random-action steps before learning. None: the task suite's own, 1e4 on HumanoidBench (the
+    # paper), max(1000, 5 * episode_length) on DMC (TD-MPC2).
     seed_steps: int | None = None
+    # Whether the pretraining updates at the end of the seed phase also train the policies.
+    # The paper (and BMPC) pretrain the world model and the Q functions only: seed-phase rows
+    # carry no plan to distill. TD-MPC2 updates everything, its policy included.
+    pretrain_policies: bool = False
     eval_every: int = 10_000
     eval_episodes: int = 10
 
@@ -647,6 +676,7 @@ def validate(cfg: Config) -> Config:
 SAMPLING_POLICIES = ("s", "bc")
 PI_S_OBJECTIVES = ("kl_regularized", "max_entropy")
 BC_DIVERGENCES = ("reverse", "forward")
+PLAN_TARGETS = ("mean", "elite")
 
 
 def _validate_agent(cfg: Config) -> None:
@@ -663,6 +693,8 @@ def _validate_agent(cfg: Config) -> None:
         raise ConfigError(f"agent.pi_s_objective must be one of {', '.join(PI_S_OBJECTIVES)}, got '{a.pi_s_objective}'")
     if a.pi_s_objective == "max_entropy" and policies != ("s",):
         raise ConfigError(f"agent.pi_s_objective=max_entropy (TD-MPC2) needs sampling_policies=[s], got {list(policies)}")
+    if a.plan_target not in PLAN_TARGETS:
+        raise ConfigError(f"agent.plan_target must be one of {', '.join(PLAN_TARGETS)}, got '{a.plan_target}'")
     if a.bc_divergence not in BC_DIVERGENCES:
         raise ConfigError(f"agent.bc_divergence must be one of {', '.join(BC_DIVERGENCES)}, got '{a.bc_divergence}'")
     for key in ("kl_coef", "reg_coef", "bc_coef", "bc_entropy_coef"):
@@ -686,6 +718,13 @@ def _validate_agent(cfg: Config) -> None:
     if a.reanalyze_interval > 0 and not 0 < a.reanalyze_batch <= cfg.replay.batch_size:
         raise ConfigError(
             f"agent.reanalyze_batch must be in [1, replay.batch_size={cfg.replay.batch_size}], got {a.reanalyze_batch}"
+        )
+    low = cfg.model.log_std_min if a.reanalyze_log_std_min is None else a.reanalyze_log_std_min
+    high = cfg.model.log_std_max if a.reanalyze_log_std_max is None else a.reanalyze_log_std_max
+    if not cfg.model.log_std_min < cfg.model.log_std_max or not low < high:
+        raise ConfigError(
+            "the policies' log-std range must satisfy min < max: model.log_std_min/max are"
+            f" {cfg.model.log_std_min}/{cfg.model.log_std_max}, agent.reanalyze_log_std_min/max {low}/{high}"
         )
     if g.n_bc <= 0 or g.n_reg <= 0:
         raise ConfigError(f"gating.n_bc and gating.n_reg must be positive, got {g.n_bc} and {g.n_reg}")

@@ -21,27 +21,38 @@ def masked_mean(x, mask):
     return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
-def td_target(model: Model, params, target_qs, next_z, reward, terminated, key, discount: float, dropout_key=None):
+def td_target(model: Model, params, target_qs, next_z, reward, terminated, key, discount: float):
     """reward + discount * (1 - terminated) * min of 2 random target Q heads at pi(next_z).
 
-    Truncation is not termination: a truncated step bootstraps as usual.
+    Target Qs run without dropout, as TD-MPC2 evaluates them. Truncation is not
+    termination: a truncated step bootstraps as usual.
     """
     key_pi, key_q = jax.random.split(key)
     action = model.sample_policy(params, next_z, key_pi).action
-    q = model.q_value(params, next_z, action, key_q, "min", qs_params=target_qs, dropout_key=dropout_key)
+    q = model.q_value(params, next_z, action, key_q, "min", qs_params=target_qs)
     return reward + discount * (1.0 - terminated.astype(jnp.float32)) * q
 
 
-def soft_td_targets(model: Model, params, target_qs, next_z, reward, terminated, key, cfg: Config, discount: float,
-                    scale, dropout_key=None):
+def kl_weight(cfg: Config, action_dim: int) -> float:
+    """The coefficient of a KL (or log-ratio) summed over the action: ``kl_coef / action_dim``.
+
+    ``agent.kl_coef`` is lambda per action dimension, in reward units: pi_s's objective is
+    ``Q - kl_coef * mean_d KL_d``, so the regularization does not grow with the action
+    dimension (61 on h1hand). The soft target and the reg gate use this same coefficient of
+    the summed KL, as eq:pompc_regQ_update and eq:KLRL_elbo require.
+    """
+    return cfg.agent.kl_coef / action_dim
+
+
+def soft_td_targets(model: Model, params, target_qs, next_z, reward, terminated, key, cfg: Config, discount: float):
     """TD targets of every Q ensemble of a PO-MPC / GEM-MPC variant: float[G, ...].
 
-    ``Q_s`` (KL-regularized pi_s) bootstraps on eq:pompc_regQ_update with ``a' ~ pi_s``:
-    the KL coefficient is ``kl_coef * scale`` in raw Q units, because the policy objective
-    applies ``kl_coef`` to ``Q / scale``. The log-ratio of pi_s and pi_reg at a squashed
-    sample equals that of their pre-squash Gaussians (the tanh Jacobian cancels). ``Q_bc``
-    bootstraps on its own policy's action, as TD-MPC2's Q does. Each takes the min of 2
-    random target heads.
+    ``Q_s`` (KL-regularized pi_s) bootstraps on eq:pompc_regQ_update with ``a' ~ pi_s`` and
+    the fixed coefficient :func:`kl_weight` in reward units: no running scale enters the
+    target, so the spread of Q cannot feed back into its own penalty. The log-ratio of pi_s
+    and pi_reg at a squashed sample equals that of their pre-squash Gaussians (the tanh
+    Jacobian cancels). ``Q_bc`` bootstraps on its own policy's action, as TD-MPC2's Q does.
+    Each takes the min of 2 random target heads, without dropout.
     """
     key_pi, key_q = jax.random.split(key)
     means, log_stds = model.policy_dists(params, next_z)  # [P, H, B, A]
@@ -57,31 +68,45 @@ def soft_td_targets(model: Model, params, target_qs, next_z, reward, terminated,
             log_ratios.append(log_pi - log_reg)
         else:
             log_ratios.append(jnp.zeros(reward.shape))
-    q = jnp.min(model.q_pair(params, next_z, jnp.stack(actions), key_q, target_qs, dropout_key), axis=1)  # [G, H, B]
-    lam = jnp.array([cfg.agent.kl_coef if role == "s" else 0.0 for role in model.q_roles])
-    lam = lam.reshape((-1,) + (1,) * reward.ndim) * scale
+    q = jnp.min(model.q_pair(params, next_z, jnp.stack(actions), key_q, target_qs), axis=1)  # [G, H, B]
+    weight = kl_weight(cfg, model.action_dim)
+    lam = jnp.array([weight if role == "s" else 0.0 for role in model.q_roles]).reshape((-1,) + (1,) * reward.ndim)
     return regularized_td_target(reward[None], terminated[None], q, jnp.stack(log_ratios), 0.0, discount, lam)
 
 
-def world_model_loss(model: Model, params, target_qs, batch: Batch, key, cfg: Config, discount: float, scale=None):
-    """Consistency + reward + value loss over an H-step latent rollout.
+def termination_loss(logits, terminated, mask):
+    """TD-MPC2's binary cross-entropy of the termination head: float[].
+
+    ``logits`` float[H, B] at the rollout latents z_1..z_H, ``terminated`` bool[H, B]; a mean
+    over the valid samples of each step, then over steps (no rho weighting, as TD-MPC2).
+    """
+    target = terminated.astype(jnp.float32)
+    bce = jnp.maximum(logits, 0.0) - logits * target + jnp.log1p(jnp.exp(-jnp.abs(logits)))
+    return jnp.mean(jnp.stack([masked_mean(bce[t], mask[t]) for t in range(logits.shape[0])]))
+
+
+def world_model_loss(model: Model, params, target_qs, batch: Batch, key, cfg: Config, discount: float):
+    """Consistency + reward + value (+ termination) loss over an H-step latent rollout.
 
     TD-MPC2 (one Q ensemble) uses :func:`td_target`; PO-MPC / GEM-MPC variants use
-    :func:`soft_td_targets` for each of their ensembles (``scale``: the running Q scale).
+    :func:`soft_td_targets` for each of their ensembles. With two ensembles (Q_s and Q_bc)
+    the value loss is their mean: the encoder and the dynamics get TD-MPC2's value weight,
+    not twice it, while each ensemble's own heads see only their own loss (Adam makes their
+    step independent of the factor).
 
     Returns:
         (total, (zs, metrics)) with zs float[H+1, B, L] the rollout latents (for the policy).
     """
     c, o = model.cfg, cfg.optim
     horizon = batch.action.shape[0]
-    key_td, key_td_drop, key_drop = jax.random.split(key, 3)
+    key_td, key_drop = jax.random.split(key)
     next_z = jax.lax.stop_gradient(model.encode(params, batch.obs[1:]))
     if is_tdmpc2(cfg):
-        td = td_target(model, params, target_qs, next_z, batch.reward, batch.terminated, key_td, discount, key_td_drop)
+        td = td_target(model, params, target_qs, next_z, batch.reward, batch.terminated, key_td, discount)
         td = jax.lax.stop_gradient(td)[None]  # [1, H, B]
     else:
         td = jax.lax.stop_gradient(soft_td_targets(
-            model, params, target_qs, next_z, batch.reward, batch.terminated, key_td, cfg, discount, scale, key_td_drop
+            model, params, target_qs, next_z, batch.reward, batch.terminated, key_td, cfg, discount
         ))  # [G, H, B]
     z = model.encode(params, batch.obs[0])
     zs, consistency = [z], 0.0
@@ -105,20 +130,33 @@ def world_model_loss(model: Model, params, target_qs, batch: Batch, key, cfg: Co
             weights[t] * masked_mean(value_ce[q, t], batch.mask[t]) for t in range(horizon) for q in range(c.num_q)
         )
         value_loss = value_loss / (horizon * c.num_q)
-        value_total = value_total + value_loss
+        value_total = value_total + value_loss / len(model.q_roles)
         suffix = "" if role == "s" else f"_{role}"
         metrics[f"loss/value{suffix}"] = value_loss
         metrics[f"value/td_target{suffix}"] = masked_mean(td[g], batch.mask)
     total = o.consistency_coef * consistency + o.reward_coef * reward_loss + o.value_coef * value_total
+    if model.termination:
+        # Predicted from the rollout's own latents z_1..z_H (not detached), as TD-MPC2 does.
+        term_loss = termination_loss(model.termination_logit(params, zs[1:]), batch.terminated, batch.mask)
+        total = total + o.termination_coef * term_loss
+        metrics["loss/termination"] = term_loss
     metrics["loss/world_model"] = total
     return total, (zs, metrics)
 
 
-def update_scale(scale, q, tau: float):
-    """Running 5-95 percentile range of Q over the batch (clamped at 1), lerped by ``tau``."""
-    q = jax.lax.stop_gradient(q)
-    value = jnp.maximum(gm.percentile(q, 95) - gm.percentile(q, 5), 1.0)
-    return scale + tau * (value - scale)
+def update_scale(scale, values, tau: float, valid=None):
+    """Running 5-95 percentile range of ``values`` float[B] (clamped at 1), lerped by ``tau``.
+
+    ``valid`` bool[B] leaves samples out; with none valid the scale stays as it is.
+    """
+    values = jax.lax.stop_gradient(values)
+    if valid is None:
+        value = gm.percentile(values, 95) - gm.percentile(values, 5)
+    else:
+        masked = jnp.where(valid, values, jnp.nan)
+        value = jnp.nanpercentile(masked, 95) - jnp.nanpercentile(masked, 5)
+        value = jnp.where(jnp.any(valid), value, scale)
+    return scale + tau * (jnp.maximum(value, 1.0) - scale)
 
 
 def policy_loss(model: Model, params, zs, mask, scale, key, cfg: Config):
@@ -129,7 +167,7 @@ def policy_loss(model: Model, params, zs, mask, scale, key, cfg: Config):
     on ``Q(z_0)``.
 
     Returns:
-        (loss, (new_scale, metrics)).
+        (loss, (new running scales {"scale"}, metrics)).
     """
     o = cfg.optim
     key_pi, key_q, key_drop = jax.random.split(key, 3)
@@ -151,7 +189,7 @@ def policy_loss(model: Model, params, zs, mask, scale, key, cfg: Config):
         "pi/log_std": jnp.mean(sample.log_std),
         "value/q": masked_mean(q, valid),
     }
-    return loss, (new_scale, metrics)
+    return loss, ({"scale": new_scale}, metrics)
 
 
 # ----------------------------------------------------------------------------- PO-MPC / GEM-MPC
@@ -161,20 +199,23 @@ def regularized_td_target(reward, terminated, q_next, log_pi_next, log_reg_next,
     """Soft Bellman target of the KL-regularized Q (eq:pompc_regQ_update).
 
     ``r + discount * (1 - terminated) * (Q(z', a') - lam * (log pi_s(a'|z') - log pi_reg(a'|z')))``
-    with ``a' ~ pi_s(.|z')``; all arguments are float[...] of the same shape.
+    with ``a' ~ pi_s(.|z')`` and log-densities summed over the action; all arguments are
+    float[...] of the same shape (``lam``: the coefficient of the summed log-ratio).
     """
     soft_value = q_next - lam * (log_pi_next - log_reg_next)
     return reward + discount * (1.0 - terminated.astype(jnp.float32)) * soft_value
 
 
 def forward_kl_to_plan(plan_mean, plan_std, mean, log_std):
-    """KL(pi_P || pi) of diagonal Gaussians (eq:fkl_loss, pi_reg): covers the planner's support."""
-    return gm.gaussian_kl(plan_mean, jnp.log(plan_std), mean, log_std)
+    """KL(pi_P || pi) of diagonal Gaussians (eq:fkl_loss, pi_reg), mean over the action: covers
+    the planner's support."""
+    return gm.gaussian_kl(plan_mean, jnp.log(plan_std), mean, log_std) / mean.shape[-1]
 
 
 def reverse_kl_to_plan(plan_mean, plan_std, mean, log_std):
-    """KL(pi || pi_P) of diagonal Gaussians (eq:rkl_loss, pi_bc): concentrates on the planner's mode."""
-    return gm.gaussian_kl(mean, log_std, plan_mean, jnp.log(plan_std))
+    """KL(pi || pi_P) of diagonal Gaussians (eq:rkl_loss, pi_bc), mean over the action:
+    concentrates on the planner's mode."""
+    return gm.gaussian_kl(mean, log_std, plan_mean, jnp.log(plan_std)) / mean.shape[-1]
 
 
 # Planner means are clipped into this before atanh: tanh(3.8) = 0.999.
@@ -186,15 +227,20 @@ def plan_to_presquash(plan_mean, plan_std, log_std_min: float, log_std_max: floa
 
     A policy acts with ``tanh(u)``, u ~ N(mu, sigma); the planner's Gaussian lives in action
     space. KL divergence is invariant under the bijection tanh, so both KLs to the plan are
-    taken between pre-squash Gaussians: the plan's mean maps to ``atanh(mean)`` and its std to
-    ``std / (1 - mean^2)`` (the linearized tanh), clipped to the policies' log-std range.
+    taken between pre-squash Gaussians. The plan's mean maps to ``atanh(mean)``; its std to
+    the half-width of the one-std interval ``[mean - std, mean + std]`` mapped through atanh
+    (both ends clipped to +-0.999). That is the linearized ``std / (1 - mean^2)`` for a narrow
+    plan inside the box, and stays bounded (by atanh(0.999) = 3.8) for a plan at an action
+    bound, where the linearization grows without limit. The log std is clipped to the
+    policies' own range, so a policy can always match it.
 
     Returns:
         (mean float[..., A], log_std float[..., A]).
     """
-    m = jnp.clip(plan_mean, -_PLAN_MEAN_LIMIT, _PLAN_MEAN_LIMIT)
-    log_std = jnp.log(plan_std) - jnp.log1p(-(m**2))
-    return jnp.arctanh(m), jnp.clip(log_std, log_std_min, log_std_max)
+    clip = lambda x: jnp.clip(x, -_PLAN_MEAN_LIMIT, _PLAN_MEAN_LIMIT)  # noqa: E731
+    half_width = 0.5 * (jnp.arctanh(clip(plan_mean + plan_std)) - jnp.arctanh(clip(plan_mean - plan_std)))
+    log_std = jnp.log(jnp.maximum(half_width, 1e-6))
+    return jnp.arctanh(clip(plan_mean)), jnp.clip(log_std, log_std_min, log_std_max)
 
 
 def _rho_mean(per_step, weight, rho: float):
@@ -203,10 +249,10 @@ def _rho_mean(per_step, weight, rho: float):
 
 
 def _gate_passes(model: Model, frozen, z, planner_action, mean, log_std, num: int, role: str, lam: float, key,
-                 scale=1.0, shared_latent_q: bool = False):
+                 shared_latent_q: bool = False):
     """eq:bc_gating / eq:reg_gating per target: ``num`` samples of N(mean, log_std) (squashed)
-    against the planner action, under the same 2 random heads of ensemble ``role``;
-    Q is divided by ``scale`` before the gate's ``lam``."""
+    against the planner action, under the same 2 random heads of ensemble ``role``, with
+    temperature ``lam`` on raw Q."""
     key_sample, key_q = jax.random.split(key)
     mean, log_std = jax.lax.stop_gradient(mean), jax.lax.stop_gradient(log_std)
     shape = (num,) + mean.shape
@@ -216,8 +262,7 @@ def _gate_passes(model: Model, frozen, z, planner_action, mean, log_std, num: in
         q = model.q_pair_at_actions(frozen, z, actions[None], key_q, roles=(role,))[0]
     else:
         q = model.q_pair(frozen, jnp.broadcast_to(z, (num + 1,) + z.shape), actions[None], key_q, roles=(role,))[0]
-    q = jnp.mean(q, axis=0)  # [1 + N, T, B]
-    q = jax.lax.stop_gradient(q) / scale
+    q = jax.lax.stop_gradient(jnp.mean(q, axis=0))  # [1 + N, T, B]
     return gating.gate(q[1:], q[0], lam)
 
 
@@ -228,22 +273,30 @@ def _gate_metrics(role: str, passed, targets) -> dict:
     return {f"gate_count/{role}_passed": passed_count, f"gate_count/{role}_targets": target_count}
 
 
-def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, cfg: Config):
+def sampling_policy_losses(model: Model, params, zs, batch: Batch, scales: dict, key, cfg: Config):
     """Policy losses of the PO-MPC / GEM-MPC / BMPC variants on the (detached) rollout latents.
 
-    - pi_s (eq:pompc_policy_update): maximize ``Q_s(z, a) / scale - kl_coef * KL(pi_s || pi_reg)``
-      with a ~ pi_s, over the H+1 latents; pi_reg is detached in this term.
+    Every KL is a mean over the action's dimensions (see :func:`kl_weight`).
+
+    - pi_s (eq:pompc_policy_update): maximize ``(Q_s(z, a) - kl_coef * KL(pi_s || pi_reg)) / scale``
+      with a ~ pi_s, over the H+1 latents; pi_reg is detached in this term. ``scale`` (Q's
+      running 5-95 percentile range) only sets the step size: it multiplies the whole
+      objective, so it does not move the optimum or the balance of Q and KL.
     - pi_reg (eq:fkl_loss): KL(pi_P || pi_reg) to the stored plans of the H transitions,
-      gated by eq:reg_gating (Q_s / scale, N_reg samples of pi_reg, lambda = kl_coef).
+      gated by eq:reg_gating (raw Q_s, N_reg samples of pi_reg, temperature :func:`kl_weight`).
     - pi_bc (eq:rkl_loss): KL(pi_bc || pi_P) (or the forward KL, ``bc_divergence``), gated by
-      eq:bc_gating (raw Q_bc, N_bc samples of pi_bc, lambda = 1 / planner temperature).
+      eq:bc_gating (raw Q_bc, N_bc samples of pi_bc, lambda = 1 / planner temperature);
+      with ``agent.bc_kl_scale`` (BMPC) divided by its own running 5-95 percentile range.
 
     Each term is a rho^t-weighted mean over steps of a mean over the targets that are valid
     (inside the episode, and a real plan: ``batch.planned``) and passed their gate: a failing
     target contributes zero loss and does not dilute the mean.
 
+    Args:
+        scales: the running scales ``{"scale": Q's, "kl_scale": pi_bc's KL's}``, float[] each.
+
     Returns:
-        (loss, (new_scale, metrics)).
+        (loss, (new scales, metrics)).
     """
     a, g, o, c = cfg.agent, cfg.gating, cfg.optim, model.cfg
     roles, horizon = model.policy_roles, batch.action.shape[0]
@@ -257,20 +310,21 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
     # Only real plans are distilled: seed-phase random actions have no planning distribution.
     targets = batch.mask * batch.planned
     keys = iter(jax.random.split(key, 8))
-    loss, metrics, new_scale = 0.0, {}, scale
+    loss, metrics, new_scales = 0.0, {}, dict(scales)
 
     if "s" in roles:
         i, j = model.policy_index("s"), model.policy_index("reg")
         sample = model.sample_from(means[i], log_stds[i], next(keys))
         q = model.q_value(frozen, zs, sample.action, next(keys), "avg", dropout_key=next(keys), role="s")  # [H+1, B]
-        new_scale = update_scale(scale, q[0], o.tau)
-        kl = gm.gaussian_kl(means[i], log_stds[i], jax.lax.stop_gradient(means[j]), jax.lax.stop_gradient(log_stds[j]))
-        loss_s = _rho_mean(-(q / new_scale - a.kl_coef * kl), valid, o.rho)
+        new_scales["scale"] = update_scale(scales["scale"], q[0], o.tau)
+        kl = gm.gaussian_kl(means[i], log_stds[i], jax.lax.stop_gradient(means[j]),
+                            jax.lax.stop_gradient(log_stds[j])) / model.action_dim
+        loss_s = _rho_mean(-(q - a.kl_coef * kl) / new_scales["scale"], valid, o.rho)
 
         fkl = forward_kl_to_plan(plan_mu, plan_sigma, means[j, :horizon], log_stds[j, :horizon])  # [H, B]
         if g.gate_reg:
             passed = _gate_passes(model, frozen, z_t, batch.plan_mean, means[j, :horizon], log_stds[j, :horizon],
-                                  g.n_reg, "s", a.kl_coef, next(keys), new_scale, g.shared_latent_q)
+                                  g.n_reg, "s", kl_weight(cfg, model.action_dim), next(keys), g.shared_latent_q)
         else:
             passed = jnp.ones(fkl.shape, bool)
         loss_reg = _rho_mean(fkl, passed * targets, o.rho)
@@ -281,7 +335,7 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
             "kl/pi_s_reg": masked_mean(kl, valid),
             "kl/reg_plan": masked_mean(fkl, targets),
             **_gate_metrics("reg", passed, targets),
-            "pi/scale": new_scale,
+            "pi/scale": new_scales["scale"],
             "pi/log_std": jnp.mean(log_stds[i]),
             "pi_reg/log_std": jnp.mean(log_stds[j]),
             "value/q": masked_mean(q, valid),
@@ -295,6 +349,10 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
         else:
             kl_bc = forward_kl_to_plan(plan_mu, plan_sigma, mean_bc, log_std_bc)
         per_step = kl_bc
+        if a.bc_kl_scale:
+            new_scales["kl_scale"] = update_scale(scales["kl_scale"], kl_bc[0], o.tau, valid=targets[0] > 0)
+            per_step = per_step / new_scales["kl_scale"]
+            metrics["pi_bc/kl_scale"] = new_scales["kl_scale"]
         if a.bc_entropy_coef > 0:
             per_step = per_step - a.bc_entropy_coef * model.sample_from(mean_bc, log_std_bc, next(keys)).scaled_entropy
         if g.gate_bc:
@@ -311,4 +369,4 @@ def sampling_policy_losses(model: Model, params, zs, batch: Batch, scale, key, c
             "pi_bc/log_std": jnp.mean(log_stds[k]),
         })
     metrics["loss/policies"] = loss
-    return loss, (new_scale, metrics)
+    return loss, (new_scales, metrics)

@@ -33,6 +33,8 @@ class LatentModel:
     reward: Callable  # (z, a) -> float[B]
     policy: Callable  # (z, key) -> a
     terminal_value: Callable  # (z, key) -> float[B], the bootstrap at the horizon (draws its own actions)
+    # (z) -> float[B], 1.0 where reaching z terminates the episode; None: nothing terminates.
+    terminated: Callable | None = None
 
 
 @struct.dataclass
@@ -43,6 +45,7 @@ class PlanResult:
     mean: jax.Array  # float[H, A] final MPPI mean (warm start for the next plan)
     std: jax.Array  # float[H, A] final MPPI std
     value: jax.Array  # float[] H-step value estimate of the selected elite
+    elite: jax.Array  # float[A] the selected elite's first action, before the exploration noise
 
 
 def num_iterations(cfg: PlannerConfig, action_dim: int) -> int:
@@ -57,15 +60,23 @@ def warm_start(prev_mean, is_first):
 
 
 def estimate_value(model: LatentModel, z, actions, discount: float, key):
-    """sum_t discount^t r(z_t, a_t) + discount^H V(z_H), for actions float[H, B, A] -> float[B]."""
+    """sum_t discount^t r(z_t, a_t) + discount^H V(z_H), for actions float[H, B, A] -> float[B].
+
+    With a termination model (TD-MPC2's episodic planning), rewards and the bootstrap stop
+    after the first latent predicted to terminate: the reward of the step that reaches it
+    still counts, nothing after it does.
+    """
     horizon = actions.shape[0]
     ret = jnp.zeros(z.shape[0])
     weight = 1.0
+    alive = jnp.ones(z.shape[0])
     for t in range(horizon):  # H is small and static: unrolled
-        ret = ret + weight * model.reward(z, actions[t])
+        ret = ret + weight * alive * model.reward(z, actions[t])
         z = model.next(z, actions[t])
         weight = weight * discount
-    return ret + weight * model.terminal_value(z, key)
+        if model.terminated is not None:
+            alive = alive * (1.0 - model.terminated(z))
+    return ret + weight * alive * model.terminal_value(z, key)
 
 
 def policy_rollout(model: LatentModel, z, horizon: int, key):
@@ -151,10 +162,11 @@ def plan(
         iteration, init, jax.random.split(key_iter, iterations), unroll=iterations if cfg.unroll_iterations else 1
     )
     chosen = gm.gumbel_argmax(key_select, jnp.log(score))
-    action = elite_actions[0, chosen]
+    elite = elite_actions[0, chosen]
+    action = elite
     if not eval_mode:
         action = action + std[0] * jax.random.normal(key_noise, action.shape)
-    return PlanResult(action=jnp.clip(action, -1.0, 1.0), mean=mean, std=std, value=elite_value[chosen])
+    return PlanResult(action=jnp.clip(action, -1.0, 1.0), mean=mean, std=std, value=elite_value[chosen], elite=elite)
 
 
 # ----------------------------------------------------------------------------- GEM-MPC
@@ -172,6 +184,7 @@ class BranchedLatentModel:
     reward: Callable  # (z, a) -> float[B]
     policy: Callable  # (z, key, branch) -> a
     terminal_value: Callable  # (z, key) -> float[B]: eq:alg_evaluation's bootstrap
+    terminated: Callable | None = None  # (z) -> float[B], as LatentModel.terminated
 
 
 @struct.dataclass
@@ -181,6 +194,7 @@ class DecentralizedPlanResult:
     action: jax.Array  # float[A] executed action (from the selected branch)
     mean: jax.Array  # float[H, A] selected branch's final mean (stored: first action)
     std: jax.Array  # float[H, A] selected branch's final std
+    elite: jax.Array  # float[A] selected branch's chosen elite's first action, before noise
     value: jax.Array  # float[] eq:alg_evaluation value of the selected final mean
     selected: jax.Array  # int32[] 0: pi_s branch, 1: pi_bc branch
     branch_values: jax.Array  # float[2] eq:alg_evaluation value of each branch's final mean
@@ -217,13 +231,15 @@ def plan_decentralized(
             reward=model.reward,
             policy=lambda z, k: model.policy(z, k, branch),
             terminal_value=model.terminal_value,
+            terminated=model.terminated,
         )
         return plan(lm, z0, init_mean, key, branch_cfg, action_dim, discount, eval_mode, iterations=iterations)
 
     results = jax.vmap(branch_plan)(jnp.arange(2, dtype=jnp.int32), init_means, jax.random.split(key_branches, 2))
     # Score both final mean sequences, [H, 2, A], from the same z0 with the same key.
     z = jnp.broadcast_to(z0, (2,) + z0.shape)
-    scoring = LatentModel(next=model.next, reward=model.reward, policy=None, terminal_value=model.terminal_value)
+    scoring = LatentModel(next=model.next, reward=model.reward, policy=None, terminal_value=model.terminal_value,
+                          terminated=model.terminated)
     branch_values = estimate_value(scoring, z, jnp.swapaxes(results.mean, 0, 1), discount, key_score)
     selected = jnp.argmax(branch_values).astype(jnp.int32)
     pick = lambda x: x[selected]  # noqa: E731
@@ -231,6 +247,7 @@ def plan_decentralized(
         action=pick(results.action),
         mean=pick(results.mean),
         std=pick(results.std),
+        elite=pick(results.elite),
         value=pick(branch_values),
         selected=selected,
         branch_values=branch_values,

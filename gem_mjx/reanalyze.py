@@ -6,10 +6,14 @@ their H states (from a cold start, as BMPC does), and the new first-action (mean
 replaces the stored planning target, both in the replay buffer (so later samples see it)
 and in the batch of this update. States whose transition leaves the episode (``mask == 0``)
 keep their stored target. A re-planned row counts as planned from then on, seed-phase rows
-included.
+included. Never during pretraining (the train loop's ``pretraining`` flag): the networks that
+would re-plan have not learned yet. BMPC's policies propose wider trajectories here
+(:func:`exploring_model`).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -29,8 +33,8 @@ def reanalyze(state: AgentState, replay: ReplayState, batch: Batch, key, model: 
     obs = batch.obs[:horizon, :k]  # [H, k, obs]: the states the stored plans were made at
     z = model.encode(state.params, obs.reshape((horizon * k,) + obs.shape[2:]))
     cold = jnp.zeros((horizon * k, agent_lib.num_branches(cfg), horizon, action_dim))
-    plan = agent_lib.plan_latents(state, z, cold, key, model, cfg, discount)
-    new_mean = plan.mean[:, 0].reshape(horizon, k, action_dim)
+    plan = agent_lib.plan_latents(state, z, cold, key, exploring_model(model, cfg), cfg, discount)
+    new_mean = agent_lib.plan_target_mean(plan, cfg).reshape(horizon, k, action_dim)
     new_std = plan.std[:, 0].reshape(horizon, k, action_dim)
 
     valid = batch.mask[:, :k] > 0  # [H, k]
@@ -48,3 +52,14 @@ def reanalyze(state: AgentState, replay: ReplayState, batch: Batch, key, model: 
                           plan_std=batch.plan_std.at[:, :k].set(keep(new_std, batch.plan_std[:, :k])),
                           planned=batch.planned.at[:, :k].set(valid | batch.planned[:, :k]))
     return replay, batch
+
+
+def exploring_model(model: Model, cfg: Config) -> Model:
+    """The model whose policies plan in reanalyze: their log std mapped into
+    ``agent.reanalyze_log_std_min/max`` where set (BMPC), else the model itself."""
+    a = cfg.agent
+    if a.reanalyze_log_std_min is None and a.reanalyze_log_std_max is None:
+        return model
+    low = model.cfg.log_std_min if a.reanalyze_log_std_min is None else a.reanalyze_log_std_min
+    high = model.cfg.log_std_max if a.reanalyze_log_std_max is None else a.reanalyze_log_std_max
+    return dataclasses.replace(model, cfg=dataclasses.replace(model.cfg, log_std_min=low, log_std_max=high))

@@ -5,7 +5,8 @@
 ``num_envs`` envs at once: plans (or acts randomly in the seed phase), steps MJX physics,
 writes the replay buffer, and runs the step's gradient updates as an inner loop. The seed
 phase is decided on device from the shared step counter: no updates before ``seed_steps``,
-``seed_steps * utd`` pretraining updates at the step that crosses it, then
+``seed_steps * utd`` pretraining updates at the step that crosses it (the world model and the
+Q functions only, unless ``train.pretrain_policies``; no lazy reanalyze), then
 ``num_envs * utd`` updates per step. The step counter is shared by all seeds (not
 vmapped), so these branches stay real branches under the seed ``vmap``.
 
@@ -42,6 +43,17 @@ from gem_mjx.world_model import Model
 
 # Uniform(-1, 1) actions of the seed phase are stored with these first-action moments.
 _UNIFORM_STD = 1.0 / math.sqrt(3.0)
+
+# Random-action steps before learning on HumanoidBench (the paper: "random walks for 1e4
+# total environment steps"); DMC keeps TD-MPC2's max(1000, 5 * episode length).
+HUMANOIDBENCH_SEED_STEPS = 10_000
+
+
+def default_seed_steps(env) -> int:
+    """The seed phase of ``env``'s suite when ``train.seed_steps`` is none."""
+    if env.suite == "humanoidbench":
+        return HUMANOIDBENCH_SEED_STEPS
+    return gm.seed_steps(env.episode_length)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,11 +112,11 @@ def make_train(cfg: Config, env) -> Trainer:
     mesh = seed_mesh(cfg)
     horizon, batch_size = cfg.planner.horizon, cfg.replay.batch_size
     obs_dim, action_dim = env.observation_size, env.action_size
-    model = agent_lib.model_for(cfg, obs_dim, action_dim)
+    model = agent_lib.model_for(cfg, obs_dim, action_dim, env.can_terminate)
     branches = agent_lib.num_branches(cfg)
     reanalyze_every = cfg.agent.reanalyze_interval
     discount = gm.discount_from_episode_length(env.episode_length, cfg.optim.discount_min, cfg.optim.discount_max)
-    seed_steps = cfg.train.seed_steps if cfg.train.seed_steps is not None else gm.seed_steps(env.episode_length)
+    seed_steps = cfg.train.seed_steps if cfg.train.seed_steps is not None else default_seed_steps(env)
     updates_per_step = int(round(num_envs * cfg.train.utd))
     pretrain_updates = int(round(seed_steps * cfg.train.utd))
     scan_steps = max(1, cfg.logging.log_every // num_envs)
@@ -158,6 +170,7 @@ def make_train(cfg: Config, env) -> Trainer:
         action = jax.random.uniform(key, (num_envs, action_dim), minval=-1.0, maxval=1.0)
         return DecentralizedPlanResult(
             action=action,
+            elite=action,
             mean=jnp.zeros((num_envs, horizon, action_dim)),
             std=jnp.full((num_envs, horizon, action_dim), _UNIFORM_STD),
             value=jnp.zeros(num_envs),
@@ -166,30 +179,35 @@ def make_train(cfg: Config, env) -> Trainer:
             branch_means=jnp.zeros((num_envs, branches, horizon, action_dim)),
         )
 
-    def one_update(state, replay, index, key):
-        """One gradient update of one seed: sample a batch (lazy reanalyze due at ``index``), update."""
+    def one_update(state, replay, index, key, pretraining=False):
+        """One gradient update of one seed: sample a batch (lazy reanalyze due at ``index``,
+        never in pretraining), update. ``pretraining`` is shared by all seeds."""
         key_sample, key_update = jax.random.split(key)
+        pretraining = jnp.asarray(pretraining, bool)
         batch = replay_lib.sample(replay, key_sample, batch_size, horizon)
         if reanalyze_every > 0:
             key_re = jax.random.fold_in(key_sample, 1)
             replay, batch = jax.lax.cond(
-                index % reanalyze_every == 0,
+                (index % reanalyze_every == 0) & ~pretraining,
                 lambda: reanalyze_lib.reanalyze(state, replay, batch, key_re, model, cfg, discount),
                 lambda: (replay, batch),
             )
-        state, metrics = agent_lib.update(state, batch, key_update, model, cfg, discount)
+        train_policies = True if cfg.train.pretrain_policies else ~pretraining
+        state, metrics = agent_lib.update(state, batch, key_update, model, cfg, discount, train_policies)
         return state, replay, metrics
 
-    def run_updates(agent_state, replay, n_updates, first_update, key):
-        """``n_updates`` gradient updates; ``first_update`` (shared by all seeds, so that the
-        reanalyze branch stays a real branch under the seed vmap) numbers the first one."""
-        metric_shape = jax.eval_shape(lambda s, k: one_update(s, replay, first_update, k)[2], agent_state, key)
+    def run_updates(agent_state, replay, n_updates, first_update, pretraining, key):
+        """``n_updates`` gradient updates; ``first_update`` and ``pretraining`` (shared by all
+        seeds, so that the reanalyze branch stays a real branch under the seed vmap) number the
+        first one and say whether these are the pretraining updates."""
+        metric_shape = jax.eval_shape(lambda s, k: one_update(s, replay, first_update, k, pretraining)[2],
+                                      agent_state, key)
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shape)
 
         def body(i, carry):
             state, replay, total, key = carry
             key, key_step = jax.random.split(key)
-            state, replay, metrics = one_update(state, replay, first_update + i, key_step)
+            state, replay, metrics = one_update(state, replay, first_update + i, key_step, pretraining)
             return state, replay, jax.tree.map(jnp.add, total, metrics), key
 
         agent_state, replay, total, _ = jax.lax.fori_loop(0, n_updates, body, (agent_state, replay, zeros, key))
@@ -209,12 +227,13 @@ def make_train(cfg: Config, env) -> Trainer:
         info = env_state.info
         replay = replay_lib.add_step(
             sc.replay, reached_obs=info["final_obs"], action=plan.action, reward=env_state.reward,
-            terminated=info["terminated"], truncated=info["truncated"], plan_mean=plan.mean[:, 0],
+            terminated=info["terminated"], truncated=info["truncated"], plan_mean=agent_lib.plan_target_mean(plan, cfg),
             plan_std=plan.std[:, 0], planned=planning, done=env_state.done, next_obs=env_state.obs,
             stored=~info["nonfinite"],
         )
         n_updates = updates_at(step)
-        agent_state, replay, update_sums = run_updates(sc.agent, replay, n_updates, updates_done, key_update)
+        agent_state, replay, update_sums = run_updates(sc.agent, replay, n_updates, updates_done, ~planning,
+                                                       key_update)
         agent_state, env_state, plan_means, key, health = _freeze_if_nonfinite(
             sc, agent_state, env_state, plan.branch_means, key, update_sums, step)
         done = env_state.done & ~info["nonfinite"]  # a physics blow-up is no episode
@@ -240,7 +259,8 @@ def make_train(cfg: Config, env) -> Trainer:
         reads them again. Sticky: a frozen seed stays frozen."""
         names = sorted(update_sums, key=lambda n: (not n.startswith("loss/"), n))  # losses named first
         finite = [jnp.all(jnp.isfinite(update_sums[n])) for n in names]
-        finite.append(_tree_finite((agent_state.params, agent_state.target_qs, agent_state.scale)))
+        finite.append(_tree_finite((agent_state.params, agent_state.target_qs, agent_state.scale,
+                                    agent_state.kl_scale)))
         finite.append(_tree_finite(agent_state.opt_state))
         causes = (*names, "parameters", "optimizer state")
         if health_causes and tuple(health_causes) != causes:

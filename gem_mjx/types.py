@@ -26,6 +26,7 @@ class AgentState:
     target_qs: dict[str, Any]  # polyak average of params["qs"]
     opt_state: Any  # one optax multi_transform state
     scale: jax.Array  # float32[] running 5-95 percentile range of Q (>= 1)
+    kl_scale: jax.Array  # float32[] running 5-95 percentile range of pi_bc's KL to the plans (BMPC; else 1)
     updates: jax.Array  # int32[] gradient updates done
 
 

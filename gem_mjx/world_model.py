@@ -13,6 +13,9 @@ serves them all:
 - Q: ``qs`` holds ``len(q_roles) * num_q`` heads, ``num_q`` consecutive heads per role
   (``Q_s`` first, then ``Q_bc``).
 
+With ``termination`` (tasks that can end early, e.g. a fall) a ``termination_head`` predicts
+from a latent the logit that the episode terminated on reaching it (TD-MPC2's episodic head).
+
 Shapes: ``obs`` float[..., obs_dim], ``z`` float[..., latent], ``a`` float[..., action_dim];
 Q logits are float[heads, ..., num_bins].
 """
@@ -37,6 +40,7 @@ class WorldModel(nn.Module):
     action_dim: int
     num_policies: int = 1
     num_q_groups: int = 1
+    termination: bool = False
 
     def setup(self):
         c = self.cfg
@@ -54,6 +58,8 @@ class WorldModel(nn.Module):
             self.num_q_groups * c.num_q, (c.mlp_dim, c.mlp_dim), c.num_bins, dropout=c.dropout, zero_init_out=True,
             dtype=dt,
         )
+        if self.termination:
+            self.termination_head = MLP((c.mlp_dim, c.mlp_dim), 1, dtype=dt)
 
     def encode(self, obs):
         return self.encoder(obs)
@@ -72,10 +78,14 @@ class WorldModel(nn.Module):
     def q(self, z, a, train: bool = False):
         return self.qs(concat(z, a), train)
 
+    def termination_logit(self, z):
+        return self.termination_head(z)[..., 0]
+
     def __call__(self, obs, a):
         # Touches every head once so that `init` creates all parameters.
         z = self.encode(obs)
-        return self.next(z, a), self.reward(z, a), self.pi_raw(z), self.q(z, a)
+        heads = (self.next(z, a), self.reward(z, a), self.pi_raw(z), self.q(z, a))
+        return heads + ((self.termination_logit(z),) if self.termination else ())
 
 
 def policy_mlp(c: ModelConfig, action_dim: int) -> MLP:
@@ -119,10 +129,11 @@ class Model:
     action_dim: int
     policy_roles: tuple[str, ...] = ("s",)
     q_roles: tuple[str, ...] = ("s",)
+    termination: bool = False
 
     @property
     def module(self) -> WorldModel:
-        return WorldModel(self.cfg, self.action_dim, len(self.policy_roles), len(self.q_roles))
+        return WorldModel(self.cfg, self.action_dim, len(self.policy_roles), len(self.q_roles), self.termination)
 
     def init(self, key) -> dict[str, Any]:
         variables = self.module.init(
@@ -145,6 +156,14 @@ class Model:
     def reward(self, params, z, a):
         c = self.cfg
         return gm.two_hot_inv(self.reward_logits(params, z, a), c.num_bins, c.vmin, c.vmax)
+
+    def termination_logit(self, params, z):
+        """float[...]: logit that the episode terminated on reaching latent z (needs ``termination``)."""
+        return self._apply(params, WorldModel.termination_logit, z)
+
+    def terminated(self, params, z):
+        """float[...] 1.0 where the termination head predicts a termination (probability > 0.5), else 0.0."""
+        return (self.termination_logit(params, z) > 0.0).astype(jnp.float32)
 
     # ------------------------------------------------------------------ Q ensembles
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from gem_mjx import agent, losses, planner, reanalyze, replay
+from gem_mjx import math as gm
 from gem_mjx.config import PlannerConfig, load
 
 OBS, A = 5, 3
@@ -118,9 +119,9 @@ def test_soft_td_targets_match_a_float64_reference(gem):
     next_z = model.encode(params, jnp.asarray(RNG.normal(size=(2, 4, OBS)), jnp.float32))
     reward = jnp.asarray(RNG.normal(size=(2, 4)), jnp.float32)
     terminated = jnp.asarray(RNG.uniform(size=(2, 4)) < 0.3)
-    key, scale = jax.random.PRNGKey(4), 1.7
+    key = jax.random.PRNGKey(4)
     got = np.asarray(losses.soft_td_targets(model, params, state.target_qs, next_z, reward, terminated, key, cfg,
-                                            0.95, scale))
+                                            0.95))
 
     key_pi, key_q = jax.random.split(key)
     k_s, k_bc = jax.random.split(key_pi, 2)
@@ -137,7 +138,8 @@ def test_soft_td_targets_match_a_float64_reference(gem):
     log_ratio = log_normal(u, mean_s, log_std_s) - log_normal(u, mean_r, log_std_r)
     q_s = np_heads(model, params, next_z, s.action, heads, "s", qs=state.target_qs).min(0)
     not_done = 1.0 - np.asarray(terminated, np.float64)
-    want_s = np.asarray(reward) + 0.95 * not_done * (q_s - cfg.agent.kl_coef * scale * log_ratio)
+    # lambda per action dimension, in reward units: kl_coef / A on the summed log-ratio.
+    want_s = np.asarray(reward) + 0.95 * not_done * (q_s - cfg.agent.kl_coef / A * log_ratio)
     a_bc = model.sample_from(*model.policy_dist(params, next_z, 2), k_bc).action
     q_bc = np_heads(model, params, next_z, a_bc, heads, "bc", qs=state.target_qs).min(0)
     want_bc = np.asarray(reward) + 0.95 * not_done * q_bc
@@ -156,23 +158,22 @@ def test_gate_of_the_update_matches_a_float64_reference(gem, role, large):
     planner_action = jnp.asarray(RNG.uniform(-1, 1, size=(2, 16, A)), jnp.float32)
     index = model.policy_index("bc" if role == "bc" else "reg")
     mean, log_std = model.policy_dist(params, z, index)
-    key, num, scale = jax.random.PRNGKey(9), 6, 1.3
+    key, num = jax.random.PRNGKey(9), 6
 
     key_sample, key_q = jax.random.split(key)
     eps = np.asarray(jax.random.normal(key_sample, (num,) + mean.shape), np.float64)
     samples = np.tanh(np.asarray(mean, np.float64) + np.exp(np.asarray(log_std, np.float64)) * eps)
     heads = jax.random.choice(key_q, model.cfg.num_q, (2,), replace=False)
-    q_p = np_heads(model, params, z, planner_action, heads, role).mean(0) / scale
+    q_p = np_heads(model, params, z, planner_action, heads, role).mean(0)
     q_i = np.stack([np_heads(model, params, z, jnp.asarray(samples[i], jnp.float32), heads, role).mean(0)
-                    for i in range(num)]) / scale
+                    for i in range(num)])
     # large: Q / lam reaches 400, where exp overflows float32 (max about e^88) but not float64.
     lam = np.abs(np.concatenate([q_i.ravel(), q_p.ravel()])).max() / 400 if large else 2.0
     with np.errstate(over="raise"):
         lhs = np.mean(np.exp(q_i / lam), axis=0)
         rhs = np.exp(q_p / lam)
     want = lhs <= rhs
-    got = np.asarray(losses._gate_passes(model, params, z, planner_action, mean, log_std, num, role, float(lam), key,
-                                         scale))
+    got = np.asarray(losses._gate_passes(model, params, z, planner_action, mean, log_std, num, role, float(lam), key))
     margin = np.abs(np.log(lhs) - np.log(rhs))
     decided = margin > 1e-3 * max(1.0, float(np.abs(q_p).max() / lam))  # float32 vs float64: leave ties out
     assert decided.mean() > 0.9
@@ -185,16 +186,60 @@ def test_gate_of_the_update_matches_a_float64_reference(gem, role, large):
 # ----------------------------------------------------------------------------- KLs to stored plans
 
 
-def test_stored_plans_map_to_pre_squash_space_by_atanh_and_linearized_std():
-    mean = np.array([0.0, 0.5, -0.9, 1.0])
-    std = np.array([0.3, 0.2, 0.1, 0.05])
-    mu, log_std = losses.plan_to_presquash(jnp.asarray(mean), jnp.asarray(std), -10.0, 2.0)
-    m = np.clip(mean, -0.999, 0.999)
-    np.testing.assert_allclose(np.asarray(mu), np.arctanh(m), rtol=1e-5)
-    np.testing.assert_allclose(np.asarray(log_std), np.clip(np.log(std / (1 - m**2)), -10, 2), rtol=1e-5)
-    # Linearization check: a small planner Gaussian pushed through atanh has that std.
+def np_plan_to_presquash(mean, std, low, high):
+    """float64 reference: atanh of the clipped mean; the half-width of [mean - std, mean + std]
+    (ends clipped to +-0.999) through atanh, its log clipped to [low, high]."""
+    clip = lambda x: np.clip(x, -0.999, 0.999)  # noqa: E731
+    half = 0.5 * (np.arctanh(clip(mean + std)) - np.arctanh(clip(mean - std)))
+    return np.arctanh(clip(mean)), np.clip(np.log(half), low, high)
+
+
+def test_stored_plans_map_to_pre_squash_space_by_atanh():
+    mean = RNG.uniform(-1, 1, size=200)
+    std = RNG.uniform(0.05, 2.0, size=200)
+    mean[:4], std[:4] = [0.0, 0.5, -0.9, 1.0], [0.3, 0.2, 0.1, 0.05]
+    mu, log_std = losses.plan_to_presquash(jnp.asarray(mean, jnp.float32), jnp.asarray(std, jnp.float32), -3.0, 1.0)
+    want_mu, want_log_std = np_plan_to_presquash(mean, std, -3.0, 1.0)
+    np.testing.assert_allclose(np.asarray(mu), want_mu, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(log_std), want_log_std, rtol=1e-4, atol=1e-4)
+    # A narrow plan inside the box: the half-width is the linearized std / (1 - mean^2), and a
+    # small planner Gaussian pushed through atanh has that std.
+    _, narrow = losses.plan_to_presquash(jnp.array([0.5]), jnp.array([0.01]), -10.0, 2.0)
+    assert float(jnp.exp(narrow[0])) == pytest.approx(0.01 / (1 - 0.25), rel=1e-3)
     x = np.random.default_rng(0).normal(0.5, 0.01, size=200_000)
     assert np.std(np.arctanh(x)) == pytest.approx(0.01 / (1 - 0.25), rel=0.02)
+
+
+def test_kl_to_a_plan_at_the_action_bound_is_bounded_against_a_narrow_pi_reg():
+    """h1hand-stand diverged when plans at an action bound met a narrow pi_reg: the old map sent
+    mean 0.999 and std 0.05 to N(3.8, e^2) in pre-squash space (the linearized std 25, clipped),
+    and the forward KL from it to pi_reg at its initial std e^-4 was 8e4 per dimension. Now
+    the plan's pre-squash std stays bounded, the KL is a mean over dimensions, and pi_reg's log
+    std cannot fall below -3: for every plan, saturated or not, and a pi_reg anywhere in
+    [-4, 4] at its narrowest, the KL and its gradient stay below the closed-form worst case."""
+    a = 61
+    plan_mean = jnp.asarray(RNG.choice([-1.0, -0.9999, 0.999, 1.0, 0.0], size=(64, a)), jnp.float32)
+    plan_std = jnp.asarray(RNG.choice([0.05, 0.3, 2.0], size=(64, a)), jnp.float32)
+    mean = jnp.asarray(RNG.uniform(-4, 4, size=(64, a)), jnp.float32)
+    low, high = -3.0, 1.0
+    raw = jnp.full((64, a), -20.0)  # the network's log-std output far below the floor: std e^-3
+    mu, log_std = losses.plan_to_presquash(plan_mean, plan_std, low, high)
+    assert float(jnp.max(jnp.exp(log_std))) <= np.arctanh(0.999) + 1e-4
+
+    def kl(mean, raw):
+        return losses.forward_kl_to_plan(mu, jnp.exp(log_std), mean, gm.log_std_bounded(raw, low, high))
+
+    values = np.asarray(kl(mean, raw))
+    sigma_p, gap, sigma_r = np.exp(high), np.arctanh(0.999) + 4.0, np.exp(low)
+    worst = high - low + (sigma_p**2 + gap**2) / (2 * sigma_r**2)  # per dimension, hence for the mean
+    assert np.isfinite(values).all() and values.max() <= worst
+    grad_mean, grad_raw = jax.grad(lambda m, r: jnp.sum(kl(m, r)), argnums=(0, 1))(mean, raw)
+    assert np.isfinite(np.asarray(grad_mean)).all() and np.isfinite(np.asarray(grad_raw)).all()
+    assert float(jnp.max(jnp.abs(grad_mean))) <= gap / sigma_r**2 / a
+    # The old map at the bound against pi_reg at its old initial std: far beyond that worst case.
+    old_log_std = np.clip(np.log(0.05 / (1 - 0.999**2)), -10.0, 2.0)
+    old = old_log_std - (-4.0) + np.exp(2 * old_log_std) / (2 * np.exp(-8.0)) - 0.5
+    assert old > 10 * worst / a and old > 8e4
 
 
 def test_ungated_distillation_losses_match_the_closed_form_kls(gem):
@@ -210,13 +255,15 @@ def test_ungated_distillation_losses_match_the_closed_form_kls(gem):
         plan_std=jnp.asarray(RNG.uniform(0.05, 1.0, size=(H, B, A)), jnp.float32), mask=mask,
         planned=jnp.asarray(RNG.uniform(size=(H, B)) < 0.8).at[:, 0].set(True),  # seed-phase rows: not plans
         env=jnp.zeros(B, jnp.int32), start=jnp.zeros(B, jnp.int32))
-    _, (_, metrics) = losses.sampling_policy_losses(model, params, zs, batch, 1.0, jax.random.PRNGKey(0), cfg_no_gate)
+    scales = {"scale": jnp.float32(1.0), "kl_scale": jnp.float32(1.0)}
+    _, (_, metrics) = losses.sampling_policy_losses(model, params, zs, batch, scales, jax.random.PRNGKey(0),
+                                                    cfg_no_gate)
 
-    def kl(mp, lsp, mq, lsq):  # KL(N_p || N_q), float64, summed over the action
-        return (lsq - lsp + (np.exp(2 * lsp) + (mp - mq) ** 2) / (2 * np.exp(2 * lsq)) - 0.5).sum(-1)
+    def kl(mp, lsp, mq, lsq):  # KL(N_p || N_q), float64, mean over the action
+        return (lsq - lsp + (np.exp(2 * lsp) + (mp - mq) ** 2) / (2 * np.exp(2 * lsq)) - 0.5).mean(-1)
 
-    pm = np.clip(np.asarray(batch.plan_mean, np.float64), -0.999, 0.999)
-    p_mu, p_ls = np.arctanh(pm), np.log(np.asarray(batch.plan_std, np.float64) / (1 - pm**2))
+    p_mu, p_ls = np_plan_to_presquash(np.asarray(batch.plan_mean, np.float64), np.asarray(batch.plan_std, np.float64),
+                                      model.cfg.log_std_min, model.cfg.log_std_max)
     w = np.asarray(mask, np.float64) * np.asarray(batch.planned, np.float64)
     rho = cfg.optim.rho ** np.arange(H)
     for role, key, forward in (("reg", "loss/pi_reg", True), ("bc", "loss/pi_bc", False)):

@@ -355,3 +355,21 @@ def test_maze_pays_each_checkpoint_once_and_follows_its_direction():
     _, terms3, _, info3 = reward_of(env, state(env, qpos)[1], info2)
     assert int(info3["maze_stage"]) == 2 and terms3["stage_bonus"] == 200.0
     np.testing.assert_array_equal(np.asarray(info3["maze_direction"]), [0.0, 1.0])
+
+
+def test_maze_follow_term_reaches_zero_at_its_margin():
+    """The original's maze.py passes value_at_margin=0 to both velocity tolerances: moving at
+    1.5 m/s along the 2 m/s heading (half a margin short) earns 0.5, not the 0.55 of dm_control's
+    default 0.1; standing still (two margins short) earns 0."""
+    env = make("maze")
+    info = env.initial_info(jax.random.PRNGKey(0))
+    _, _, _, info = reward_of(env, state(env)[1], info)  # stage 1, heading +x
+    qvel = np.zeros(env.mj_model.nv)
+    qvel[0] = 1.5  # the free root's x velocity: the whole robot moves at 1.5 m/s
+    d, data = state(env, qvel=qvel)
+    ref = Ref(env.mj_model, d)
+    assert ref.v[0] == pytest.approx(1.5, abs=1e-6)
+    _, terms, _, _ = reward_of(env, data, info)
+    follow = tol(ref.v[0] - 2.0, 0, 0, 1.0, "linear", 0.0) * tol(ref.v[1], 0, 0, 1.0, "linear", 0.0)
+    assert follow == pytest.approx(0.5, abs=1e-5)
+    assert terms["move"] == pytest.approx((5 * follow + 1) / 6, abs=1e-5)

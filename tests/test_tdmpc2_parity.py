@@ -122,8 +122,8 @@ def test_encoder_learns_at_0_3_of_the_rate_and_policy_adam_eps():
 def test_gradients_are_clipped_per_part_at_20():
     grads = {"encoder": {"w": jnp.full(4, 30.0)}, "dynamics": {"w": jnp.zeros(4)}, "reward_head": {"w": jnp.zeros(1)},
              "qs": {"w": jnp.zeros(1)}, "pi_head": {"w": jnp.full(4, 3.0)}}
-    clipped, wm_norm, pi_norm = agent.clip_by_part(grads, 20.0)
-    assert float(wm_norm) == pytest.approx(60.0) and float(pi_norm) == pytest.approx(6.0)
+    clipped, wm_norm, pi_norms = agent.clip_by_part(grads, 20.0)
+    assert float(wm_norm) == pytest.approx(60.0) and float(pi_norms[0]) == pytest.approx(6.0)
     assert float(optax.tree.norm({k: v for k, v in clipped.items() if k != "pi_head"})) == pytest.approx(20.0, rel=1e-5)
     np.testing.assert_allclose(np.asarray(clipped["pi_head"]["w"]), 3.0)
 

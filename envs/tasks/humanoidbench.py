@@ -166,6 +166,14 @@ class HumanoidBench(MjxEnv):
             return {"maze_stage": jnp.zeros((), jnp.int32), "maze_direction": jnp.asarray(MAZE_DIRECTIONS[0])}
         return {}
 
+    @property
+    def suite(self) -> str:
+        return "humanoidbench"
+
+    @property
+    def can_terminate(self) -> bool:
+        return self.task in _TERMINATION or self.task.startswith("balance")
+
     # ------------------------------------------------------------------ quantities
     def head_height(self, data):
         return data.site_xpos[self._head, 2]
@@ -278,8 +286,8 @@ class HumanoidBench(MjxEnv):
         bonus = jnp.where(advance, 100.0 * stage, 0.0)
 
         v = self.center_of_mass_velocity(data)
-        follow = (tolerance(v[0] - 2.0 * direction[0], margin=1.0, sigmoid="linear")
-                  * tolerance(v[1] - 2.0 * direction[1], margin=1.0, sigmoid="linear"))
+        follow = (tolerance(v[0] - 2.0 * direction[0], margin=1.0, sigmoid="linear", value_at_margin=0.0)
+                  * tolerance(v[1] - 2.0 * direction[1], margin=1.0, sigmoid="linear", value_at_margin=0.0))
         follow = jnp.where(stage == MAZE_LAST_STAGE, 1.0, follow)
         m = (5.0 * follow + 1.0) / 6.0
         s, c = self.standing(data), self.small_control(data)
