@@ -2,9 +2,9 @@
 
     python benchmarks/learning_compare.py ALGO [key=value ...]     (e.g. seeds=8 on a GPU)
 
-Trains ``preset=cpu`` on cartpole-balance (4 envs, 4000 steps, 2 seeds, 8 evaluation
-episodes per seed at the end), as the TD-MPC2 learning test does, and prints the final
-evaluation return of each seed. A random policy scores about 327 +- 64 here.
+Trains ``preset=cpu`` on cartpole-balance (4 envs, 8000 steps, 3 seeds, 8 evaluation
+episodes per seed at the end), as the learning tests do, and prints the final evaluation
+return of each seed. A random policy scores about 327 +- 64 here.
 """
 
 import json
@@ -18,8 +18,8 @@ from gem_mjx import config, run  # noqa: E402
 
 # tests/test_train.py's TRAIN_ARGS (the TD-MPC2 learning test), without its algo.
 TRAIN_ARGS = [
-    "preset=cpu", "task=cartpole-balance", "seeds=2", "num_envs=4", "steps=4000", "seed_steps=1000",
-    "log_every=1000", "eval_every=4000", "eval_episodes=8", "capacity=20000", "progress=false",
+    "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=8000", "seed_steps=1000",
+    "log_every=1000", "eval_every=8000", "eval_episodes=8", "capacity=20000", "progress=false",
 ]
 
 

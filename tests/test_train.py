@@ -1,7 +1,13 @@
 """The training pipeline end to end on CPU: learning, tracing, seeds, run dir, Ctrl-C.
 
-One tiny TD-MPC2 job on cartpole-balance (2 seeds vmapped) is trained once per session
-and inspected by several tests; the same job with GEM-MPC is trained once to compare.
+One tiny TD-MPC2 job on cartpole-balance (3 seeds vmapped, 8000 steps) is trained once per
+session and inspected by several tests; the same job with GEM-MPC is trained once too.
+
+Learning is checked on the mean over seeds against bars set from 8-seed runs of these very
+jobs (2-core CPU, 2026-12-15, `gem-mjx train ... seeds=8`, the settings below): a rerun on
+another machine is a rerun with other seeds (CPU numerics differ in the last bits, and
+training amplifies them), so each bar sits several standard errors of the 3-seed mean below
+the measured mean, and far above what a random policy scores.
 """
 
 import json
@@ -18,10 +24,11 @@ import envs
 from gem_mjx import config, run
 
 TRAIN_ARGS = [
-    "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=2", "num_envs=4", "steps=4000",
-    "seed_steps=1000", "log_every=1000", "eval_every=4000", "eval_episodes=8", "capacity=20000",
+    "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=8000",
+    "seed_steps=1000", "log_every=1000", "eval_every=8000", "eval_episodes=8", "capacity=20000",
     "progress=false",
 ]
+SEEDS = 3
 
 
 @pytest.fixture(scope="session")
@@ -62,17 +69,27 @@ def random_policy_returns(episodes=32):
     return np.asarray(rollout(jax.random.PRNGKey(2)))
 
 
-def test_tiny_agent_beats_a_random_policy_on_cartpole_balance(trained):
-    # A random policy lets the pole fall and swing: about 327 +- 64 (std over episodes) of
-    # the 1000 a balanced pole earns. The final evaluation pools 2 seeds x 8 episodes; a
-    # random policy's 16-episode mean has a standard error of std / 4, so requiring 6
-    # standard errors above the random mean leaves chance out of it. After 4000 steps the
-    # tiny model clears it (measured here: 428 and 500, mean 464, against 327 + 96 = 423).
+def _final_returns(result):
+    final = [r["eval/return"] for r in _records(result) if r["step"] == result.steps]
+    assert len(final) == SEEDS and all(v is not None for v in final)
+    return final
+
+
+def _assert_learned(final, bar, spread):
+    """The mean over seeds clears ``bar``; ``spread`` is the seed-to-seed std of the 8-seed run
+    the bar came from. The bar must also be far above a random policy's pooled mean."""
     random = random_policy_returns()
-    threshold = random.mean() + 6 * random.std() / np.sqrt(16)
-    final = [r["eval/return"] for r in _records(trained) if r["step"] == trained.steps]
-    assert len(final) == 2 and all(v is not None for v in final)
-    assert np.mean(final) > threshold, (final, random.mean(), threshold)
+    random_se = random.std() / np.sqrt(SEEDS * 8)  # the final evaluation pools SEEDS x 8 episodes
+    assert bar > random.mean() + 4 * random_se, (bar, random.mean(), random_se)
+    assert np.mean(final) > bar, (final, bar, f"seed-to-seed std about {spread}")
+
+
+def test_tiny_tdmpc2_learns_cartpole_balance(trained):
+    # A random policy lets the pole fall and swing: about 327 +- 64 (std over episodes) of the
+    # 1000 a balanced pole earns. 8 seeds of this job at 8000 steps: 556, 483, 830, 669, 705,
+    # 580, 424, 694 (mean 618, std 132): the 3-seed mean has a standard error of 76, and the bar
+    # of 400 is 2.9 of them below 618 and 5 of a random policy's standard errors above 327.
+    _assert_learned(_final_returns(trained), bar=400.0, spread=132)
 
 
 @pytest.fixture(scope="session")
@@ -82,18 +99,12 @@ def trained_gem(tmp_path_factory):
     return run.train(cfg, echo=lambda *_: None)
 
 
-def test_gem_learns_cartpole_balance_at_least_as_well_as_tdmpc2(trained, trained_gem):
-    # GEM-MPC issue: the same job, seeds and bar as the TD-MPC2 test above. Measured here:
-    # gem 547 and 402 (mean 475) against tdmpc2's 428 and 500 (464). Over 8 seeds the two are
-    # within noise of each other at 4000 steps (PERFORMANCE.md), so this pins that GEM-MPC
-    # clears the bar and does not fall behind TD-MPC2 on these seeds.
-    random = random_policy_returns()
-    threshold = random.mean() + 6 * random.std() / np.sqrt(16)
-    gem = [r["eval/return"] for r in _records(trained_gem) if r["step"] == trained_gem.steps]
-    tdmpc2 = [r["eval/return"] for r in _records(trained) if r["step"] == trained.steps]
-    assert len(gem) == 2 and all(v is not None for v in gem)
-    assert np.mean(gem) > threshold, (gem, random.mean(), threshold)
-    assert np.mean(gem) >= np.mean(tdmpc2), (gem, tdmpc2)
+def test_tiny_gem_learns_cartpole_balance(trained_gem):
+    # The same job with GEM-MPC, 8 seeds at 8000 steps: 667, 690, 684, 602, 559, 583, 557, 645
+    # (mean 623, std 55): the 3-seed mean has a standard error of 32; the bar of 500 is 3.9 of
+    # them below 623. GEM-MPC and TD-MPC2 are level here (623 against 618), so no order between
+    # them is asserted.
+    _assert_learned(_final_returns(trained_gem), bar=500.0, spread=55)
 
 
 def test_gem_distills_only_real_plans(trained_gem):
@@ -103,7 +114,7 @@ def test_gem_distills_only_real_plans(trained_gem):
     assert by_step[1000]["train/updates"] == 1000
     assert by_step[1000]["gate/bc_rate"] is None and by_step[1000]["gate/reg_rate"] is None
     assert by_step[1000]["loss/pi_bc"] == 0.0 and by_step[1000]["loss/pi_reg"] == 0.0
-    for step in (2000, 3000, 4000):
+    for step in (2000, 4000, 8000):
         assert 0.0 < by_step[step]["gate/bc_rate"] < 1.0 and 0.0 < by_step[step]["gate/reg_rate"] < 1.0
         assert by_step[step]["loss/pi_bc"] > 0.0
 
@@ -116,9 +127,10 @@ def test_run_dir_holds_resolved_config_and_metrics(trained):
     cfg = config.load_file(trained.run_dir / "config.yaml")
     assert cfg == config.load(TRAIN_ARGS + [f"run_dir={trained.run_dir}"])
     records = _records(trained)
-    assert {r["seed"] for r in records} == {0, 1}
-    assert sorted({r["step"] for r in records}) == [1000, 2000, 3000, 4000]
-    for key in ("step", "seed", "wall_s", "train/return", "loss/consistency", "loss/value", "loss/pi", "train/updates"):
+    assert {r["seed"] for r in records} == set(range(SEEDS))
+    assert sorted({r["step"] for r in records}) == list(range(1000, 8001, 1000))
+    for key in ("step", "seed", "wall_s", "train/return", "loss/consistency", "loss/value", "loss/pi", "train/updates",
+                "grad_norm/pi_s", "grad_norm/world_model"):
         assert key in records[-1]
     # Updates: none in the seed phase, seed_steps pretraining updates at its end, then N * utd per step.
     by_step = {r["step"]: r for r in records if r["seed"] == 0}
@@ -126,28 +138,31 @@ def test_run_dir_holds_resolved_config_and_metrics(trained):
     assert by_step[2000]["train/updates"] == 1000  # 250 scan steps x 4 envs x utd 1
 
 
-def test_tdmpc2_metrics_are_those_recorded_before_the_gem_variants_landed(trained):
-    # tests/data/tdmpc2_reference_metrics.json: this very run (TRAIN_ARGS) at commit 75d9545,
-    # before the shared agent learned the GEM-MPC / PO-MPC / BMPC variants. The first log
-    # point covers the seed phase and all 1000 pretraining updates: every number matches to
-    # float32 rounding. After it, planning's discrete choices (top-k, Gumbel) amplify the
-    # 1-ulp differences of a differently fused XLA graph (measured: grad_norm/world_model
-    # 8.596366882 vs 8.596367836 at the first log point of a tiny run), so later points are
-    # checked for the same metric keys only.
+# Relative tolerance of the recorded first log point. These are means over the seed phase's
+# 1000 random steps and the 1000 pretraining updates. Compiled for other instruction sets, as
+# on another x86-64 CPU (XLA_FLAGS=--xla_cpu_max_isa=AVX2 and =SSE4_2), the same run moved
+# them by at most 2.8% (the data file's "tolerance_check"); the policy's spread moved more and
+# is left out of the file.
+REFERENCE_RTOL = 0.1
+
+
+def test_tdmpc2_first_log_point_matches_the_recorded_run(trained):
+    # tests/data/tdmpc2_reference_metrics.json: this very run (TRAIN_ARGS), first log point
+    # (seed phase + pretraining) of every seed, re-recorded on purpose when TD-MPC2's path
+    # changes (last: target Qs without dropout, commit message says so). A regression guard,
+    # not a learning check: it catches a change of loss, scale or coefficient in TD-MPC2's
+    # update, which moves these means by far more than the tolerance.
     reference = json.loads((Path(__file__).parent / "data" / "tdmpc2_reference_metrics.json").read_text())
     assert reference["args"] == TRAIN_ARGS
-    got = _records(trained)
-    assert len(got) == len(reference["records"])
-    for want, have in zip(reference["records"], got):
-        assert (want["step"], want["seed"]) == (have["step"], have["seed"])
-        assert set(want) <= set(have)
-        if want["step"] > 1000:
-            continue
+    got = {(r["step"], r["seed"]): r for r in _records(trained)}
+    for want in reference["records"]:
+        have = got[(want["step"], want["seed"])]
         for key, value in want.items():
             if value is None or isinstance(value, str):
                 assert have[key] == value, key
             else:
-                np.testing.assert_allclose(have[key], value, rtol=1e-5, atol=1e-7, err_msg=f"{key} at {want['step']}")
+                np.testing.assert_allclose(have[key], value, rtol=REFERENCE_RTOL, atol=1e-6,
+                                           err_msg=f"{key} at {want['step']}, seed {want['seed']}")
 
 
 def test_chunk_is_compiled_once_across_calls(trained):
@@ -159,7 +174,7 @@ def test_chunk_is_compiled_once_across_calls(trained):
 def test_two_seeds_learn_different_parameters(trained):
     params = trained.carry.seeds.agent.params
     leaves = jax.tree.leaves(params)
-    assert all(leaf.shape[0] == 2 for leaf in leaves)
+    assert all(leaf.shape[0] == SEEDS for leaf in leaves)
     assert any(not np.allclose(np.asarray(leaf[0]), np.asarray(leaf[1])) for leaf in leaves)
     assert np.isfinite(np.concatenate([np.asarray(leaf).ravel() for leaf in leaves])).all()
 
@@ -181,7 +196,7 @@ def test_sigint_stops_after_the_current_chunk_and_keeps_metrics(trained, tmp_pat
                        on_chunk=lambda i: os.kill(os.getpid(), signal.SIGINT) if i == 0 else None)
     assert result.stopped and result.steps == 1000
     records = _records(result)
-    assert [r["step"] for r in records] == [1000, 1000]  # the chunk (then a checkpoint, no extra evaluation)
+    assert [r["step"] for r in records] == [1000] * SEEDS  # the chunk (then a checkpoint, no extra evaluation)
     assert all(r.get("loss/value") is not None for r in records)
     assert (result.run_dir / "checkpoints" / "1000").is_dir()
     assert {s: signal.getsignal(s) for s in handlers_before} == handlers_before

@@ -1,8 +1,9 @@
 """The training phases and the stability fixes of the h1hand-stand divergence, each against a
 direct reference: the termination model (its loss, planning stops after a predicted
-termination), per-policy gradient clipping, pretraining of the world model and Q only, no
-lazy reanalyze in pretraining, target Qs without dropout, no running scale in the Q target,
-the value weight of two Q ensembles, and the suites' seed phases.
+termination), per-policy gradient clipping, pretraining updates that leave the policies
+alone, target Qs without dropout, no running scale in the Q target, the value weight of two
+Q ensembles, and the suites' seed phases. The train loop's pretraining phase (policies
+untouched, no reanalyze) is checked on every variant in tests/test_variants.py.
 """
 
 import dataclasses
@@ -225,39 +226,3 @@ def test_two_q_ensembles_share_tdmpc2s_value_weight(gem_term):
             + o.value_coef * 0.5 * (m["loss/value"] + m["loss/value_bc"]) + o.termination_coef * m["loss/termination"])
     assert float(total) == pytest.approx(float(want), rel=1e-6)
     assert float(m["loss/termination"]) > 0
-
-
-# ----------------------------------------------------------------------------- the train loop
-
-
-def _first_chunk(algo, *args):
-    cfg = tiny(f"algo={algo}", "task=cartpole-balance", "seed_steps=50", "log_every=50", *args)
-    trainer = train.make_train(cfg, train.make_env(cfg))
-    carry = trainer.init(0)
-    init_agent = jax.tree.map(np.asarray, carry.seeds.agent)
-    carry, summary = trainer.chunk(carry)
-    return trainer, init_agent, carry, jax.tree.map(np.asarray, summary)
-
-
-def test_pretraining_in_the_train_loop_trains_only_the_world_model_and_q():
-    trainer, before, carry, summary = _first_chunk("gem")
-    assert int(summary["train/updates"][0]) == trainer.pretrain_updates == 50
-    after = carry.seeds.agent
-    for leaf_before, leaf_after in zip(jax.tree.leaves(before.params["pi_heads"]),
-                                       jax.tree.leaves(after.params["pi_heads"])):
-        np.testing.assert_array_equal(leaf_before, np.asarray(leaf_after))
-    assert not np.array_equal(before.params["qs"]["VmapMLP_0"]["Dense_0"]["kernel"],
-                              np.asarray(after.params["qs"]["VmapMLP_0"]["Dense_0"]["kernel"]))
-
-
-def test_tdmpc2_still_trains_its_policy_in_pretraining():
-    _, before, carry, _ = _first_chunk("tdmpc2")
-    moved = [not np.array_equal(b, np.asarray(a)) for b, a in
-             zip(jax.tree.leaves(before.params["pi_head"]), jax.tree.leaves(carry.seeds.agent.params["pi_head"]))]
-    assert any(moved)
-
-
-def test_lazy_reanalyze_waits_for_the_end_of_pretraining():
-    # Every update would reanalyze (interval 1): none may during the 50 pretraining updates.
-    _, _, carry, _ = _first_chunk("pompc_lr", "reanalyze_interval=1")
-    assert not np.asarray(carry.seeds.replay.planned).any()

@@ -94,3 +94,15 @@ def test_gated_ablations_gate_and_ungated_baselines_do_not(runs):
     assert runs["gem_only_pi_bc"]["chunks"][-1]["gate/bc_rate"][0] < 1.0
     for algo, key in (("pompc", "gate/reg_rate"), ("pompc_lr", "gate/reg_rate"), ("bmpc", "gate/bc_rate")):
         assert runs[algo]["chunks"][-1][key] == [1.0]
+
+
+@pytest.mark.parametrize("algo", VARIANTS)
+def test_pretraining_trains_only_the_world_model_and_q_and_never_reanalyzes(runs, algo):
+    """The first chunk is the seed phase and its pretraining updates: the paper (and BMPC) train
+    the world model and the Q functions there; TD-MPC2 trains its policy too. Lazy reanalyze
+    (pompc_lr, bmpc) would re-plan and mark rows as planned: it waits for pretraining to end."""
+    run = runs[algo]
+    pre = run["after_pretraining"]
+    assert pre["updates"] == run["pretrain_updates"] == run["seed_steps"] > 0
+    assert pre["policies_changed"] == (algo == "tdmpc2")
+    assert pre["planned_rows"] == 0

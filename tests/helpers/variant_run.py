@@ -30,10 +30,17 @@ def main(algo: str, extra: list[str]) -> None:
     cfg = config.validate(config.load([f"algo={algo}"] + ARGS + extra))
     trainer = train.make_train(cfg, train.make_env(cfg))
     carry = trainer.init(cfg.train.seed)
-    chunks = []
-    for _ in range(cfg.train.steps // trainer.steps_per_chunk):
+    initial_policies = _policy_leaves(carry)
+    chunks, after_pretraining = [], {}
+    for i in range(cfg.train.steps // trainer.steps_per_chunk):
         carry, summary = trainer.chunk(carry)
         chunks.append({k: np.asarray(v).tolist() for k, v in summary.items()})
+        if i == 0:  # the seed phase and its pretraining updates
+            after_pretraining = {
+                "policies_changed": any(not np.array_equal(a, b) for a, b in zip(initial_policies, _policy_leaves(carry))),
+                "planned_rows": int(np.asarray(carry.seeds.replay.planned).sum()),
+                "updates": int(np.asarray(summary["train/updates"])[0]),
+            }
     leaves = jax.tree.leaves(carry.seeds.agent.params)
     print(json.dumps({
         "algo": cfg.train.algo,
@@ -44,7 +51,15 @@ def main(algo: str, extra: list[str]) -> None:
         "q_heads": int(jax.tree.leaves(carry.seeds.agent.params["qs"])[0].shape[1]),
         "plan_mean_shape": list(carry.seeds.plan_mean.shape),
         "params_finite": bool(all(np.isfinite(np.asarray(x)).all() for x in leaves)),
+        "after_pretraining": after_pretraining,
+        "seed_steps": trainer.seed_steps,
+        "pretrain_updates": trainer.pretrain_updates,
     }))
+
+
+def _policy_leaves(carry):
+    params = carry.seeds.agent.params
+    return [np.asarray(x) for part in ("pi_head", "pi_heads") if part in params for x in jax.tree.leaves(params[part])]
 
 
 if __name__ == "__main__":
