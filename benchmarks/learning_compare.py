@@ -1,9 +1,9 @@
-"""Learning on cartpole-balance, any variant, the settings of tests/test_train.py.
+"""Learning on cartpole-balance, any variant, the settings of tests/test_train.py's GEM-MPC job.
 
     python benchmarks/learning_compare.py ALGO [key=value ...]     (e.g. seeds=8 on a GPU)
 
 Trains ``preset=cpu`` on cartpole-balance (4 envs, 8000 steps, 3 seeds, 8 evaluation
-episodes per seed at the end), as the learning tests do, and prints the final evaluation
+episodes per seed at the end), as the learning test does (with 2 seeds), and prints the final evaluation
 return of each seed. A random policy scores about 327 +- 64 here.
 """
 
@@ -16,7 +16,7 @@ from pathlib import Path
 
 from gem_mjx import config, run  # noqa: E402
 
-# tests/test_train.py's TRAIN_ARGS (the TD-MPC2 learning test), without its algo.
+# tests/test_train.py's GEM_ARGS without its algo, with 3 seeds.
 TRAIN_ARGS = [
     "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=8000", "seed_steps=1000",
     "log_every=1000", "eval_every=8000", "eval_episodes=8", "capacity=20000", "progress=false",

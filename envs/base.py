@@ -18,6 +18,7 @@ as it is, without an extra ``forward`` call.
 from __future__ import annotations
 
 import abc
+import functools
 from typing import Any
 
 import jax
@@ -59,9 +60,10 @@ class Env(abc.ABC):
     def step(self, state: State, action: jax.Array) -> State:
         """Advance one agent step."""
 
-    @property
+    @functools.cached_property
     def observation_size(self) -> int:
-        """Size of the last axis of ``obs``, found by tracing ``reset`` abstractly."""
+        """Size of the last axis of ``obs``, found by tracing ``reset`` abstractly (once per
+        env: tracing an MJX reset costs about a second)."""
         return int(jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
     @property

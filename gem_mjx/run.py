@@ -77,10 +77,11 @@ def resume_config(run_dir: str | Path, overrides: list[str]) -> Config:
     return cfg
 
 
-def check_disk(trainer: Trainer, run_dir: Path, echo=print) -> None:
-    """Refuse a run whose checkpoints (keep + 1 while one is written) would not fit the disk."""
+def check_disk(trainer: Trainer, run_dir: Path, echo=print, parts: dict[str, int] | None = None) -> None:
+    """Refuse a run whose checkpoints (keep + 1 while one is written) would not fit the disk.
+    ``parts``: :func:`estimate_memory` of ``trainer`` where the caller has it already."""
     cfg = trainer.cfg
-    parts = estimate_memory(trainer)
+    parts = parts or estimate_memory(trainer)
     per_checkpoint = (parts["networks + optimizer"] + parts["envs + warm starts"]
                       + (parts["replay"] if cfg.checkpoint.save_replay else 0)) * cfg.train.seeds
     need = per_checkpoint * (cfg.checkpoint.keep + 1)
@@ -137,10 +138,11 @@ def estimate_memory(trainer: Trainer) -> dict[str, int]:
     }
 
 
-def check_memory_fits(trainer: Trainer, echo=print) -> int:
-    """Refuse a sweep whose estimated memory per device exceeds 90% of what is free there."""
+def check_memory_fits(trainer: Trainer, echo=print, parts: dict[str, int] | None = None) -> int:
+    """Refuse a sweep whose estimated memory per device exceeds 90% of what is free there.
+    ``parts``: :func:`estimate_memory` of ``trainer`` where the caller has it already."""
     cfg = trainer.cfg
-    parts = estimate_memory(trainer)
+    parts = parts or estimate_memory(trainer)
     per_seed = sum(parts.values())
     devices = trainer.mesh.devices.size
     per_device = per_seed * cfg.train.seeds // devices
@@ -221,7 +223,8 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
         echo(f"note: no GPU found; the {cfg.model.size} model on a CPU is slow. "
              "`gem-mjx train preset=cpu` trains a tiny model in minutes.")
     trainer = make_train(cfg, env)
-    check_memory_fits(trainer, echo)
+    memory = estimate_memory(trainer)  # traces the carry's shapes: once, for both checks
+    check_memory_fits(trainer, echo, memory)
     if resume is not None:
         run_dir = Path(resume)
         on_disk = checkpoint_lib.steps_on_disk(run_dir)
@@ -230,7 +233,7 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
         start_step = on_disk[-1] if resume_step is None else resume_step
         if start_step not in on_disk:
             raise ConfigError(f"resume_step={start_step}: {run_dir} has checkpoints at steps {on_disk}")
-        check_disk(trainer, run_dir, echo)
+        check_disk(trainer, run_dir, echo, memory)
         # Resuming from an older checkpoint abandons the newer ones: move them aside, not away.
         for later in (s for s in on_disk if s > start_step):
             aside = run_dir / "checkpoints-abandoned" / str(later)
@@ -238,7 +241,7 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
             shutil.move(str(checkpoint_lib.checkpoint_dir(run_dir) / str(later)), aside)
             echo(f"moved the later checkpoint {later} aside to {aside}")
     else:
-        check_disk(trainer, Path(cfg.logging.run_dir) if cfg.logging.run_dir else Path("runs"), echo)
+        check_disk(trainer, Path(cfg.logging.run_dir) if cfg.logging.run_dir else Path("runs"), echo, memory)
         run_dir = prepare_run_dir(cfg, overwrite)
     checkpoints = checkpoint_lib.Checkpoints(run_dir, trainer, cfg.checkpoint.keep, cfg.checkpoint.save_replay)
     num_envs, steps_per_chunk = cfg.env.num_envs, trainer.steps_per_chunk

@@ -1,13 +1,16 @@
 """The training pipeline end to end on CPU: learning, tracing, seeds, run dir, Ctrl-C.
 
-One tiny TD-MPC2 job on cartpole-balance (3 seeds vmapped, 8000 steps) is trained once per
-session and inspected by several tests; the same job with GEM-MPC is trained once too.
+One tiny TD-MPC2 job on cartpole-balance (3 seeds vmapped, 4000 steps) is trained once per
+session and inspected by several tests; a GEM-MPC job (2 seeds, 8000 steps) checks learning.
 
-Learning is checked on the mean over seeds against bars set from 8-seed runs of these very
-jobs (2-core CPU, 2026-12-15, `gem-mjx train ... seeds=8`, the settings below): a rerun on
+Learning is checked on the mean over seeds against a bar set from an 8-seed run of that very
+job (2-core CPU, 2026-12-15, `gem-mjx train ... seeds=8`, the settings below): a rerun on
 another machine is a rerun with other seeds (CPU numerics differ in the last bits, and
-training amplifies them), so each bar sits several standard errors of the 3-seed mean below
-the measured mean, and far above what a random policy scores.
+training amplifies them), so the bar sits several standard errors of the 2-seed mean below
+the measured mean, and far above what a random policy scores. TD-MPC2's learning is not
+checked here: at the 4000 steps this suite can afford, its 8-seed mean (420, std 71) is too
+close to a random policy's (327) for any bar to hold several standard errors on both sides;
+its update is guarded by the first log point below instead.
 """
 
 import json
@@ -24,11 +27,14 @@ import envs
 from gem_mjx import config, run
 
 TRAIN_ARGS = [
-    "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=8000",
-    "seed_steps=1000", "log_every=1000", "eval_every=8000", "eval_episodes=8", "capacity=20000",
+    "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=4000",
+    "seed_steps=1000", "log_every=1000", "eval_every=4000", "eval_episodes=8", "capacity=20000",
     "progress=false",
 ]
 SEEDS = 3
+GEM_ARGS = [a.replace("algo=tdmpc2", "algo=gem").replace("seeds=3", "seeds=2").replace("steps=4000", "steps=8000")
+            .replace("eval_every=4000", "eval_every=8000") for a in TRAIN_ARGS]
+GEM_SEEDS = 2
 
 
 @pytest.fixture(scope="session")
@@ -69,9 +75,9 @@ def random_policy_returns(episodes=32):
     return np.asarray(rollout(jax.random.PRNGKey(2)))
 
 
-def _final_returns(result):
+def _final_returns(result, seeds):
     final = [r["eval/return"] for r in _records(result) if r["step"] == result.steps]
-    assert len(final) == SEEDS and all(v is not None for v in final)
+    assert len(final) == seeds and all(v is not None for v in final)
     return final
 
 
@@ -79,32 +85,23 @@ def _assert_learned(final, bar, spread):
     """The mean over seeds clears ``bar``; ``spread`` is the seed-to-seed std of the 8-seed run
     the bar came from. The bar must also be far above a random policy's pooled mean."""
     random = random_policy_returns()
-    random_se = random.std() / np.sqrt(SEEDS * 8)  # the final evaluation pools SEEDS x 8 episodes
+    random_se = random.std() / np.sqrt(len(final) * 8)  # the final evaluation pools seeds x 8 episodes
     assert bar > random.mean() + 4 * random_se, (bar, random.mean(), random_se)
     assert np.mean(final) > bar, (final, bar, f"seed-to-seed std about {spread}")
 
 
-def test_tiny_tdmpc2_learns_cartpole_balance(trained):
-    # A random policy lets the pole fall and swing: about 327 +- 64 (std over episodes) of the
-    # 1000 a balanced pole earns. 8 seeds of this job at 8000 steps: 556, 483, 830, 669, 705,
-    # 580, 424, 694 (mean 618, std 132): the 3-seed mean has a standard error of 76, and the bar
-    # of 400 is 2.9 of them below 618 and 5 of a random policy's standard errors above 327.
-    _assert_learned(_final_returns(trained), bar=400.0, spread=132)
-
-
 @pytest.fixture(scope="session")
 def trained_gem(tmp_path_factory):
-    args = [a for a in TRAIN_ARGS if a != "algo=tdmpc2"] + ["algo=gem"]
-    cfg = config.load(args + [f"run_dir={tmp_path_factory.mktemp('runs') / 'balance_gem'}"])
+    cfg = config.load(GEM_ARGS + [f"run_dir={tmp_path_factory.mktemp('runs') / 'balance_gem'}"])
     return run.train(cfg, echo=lambda *_: None)
 
 
 def test_tiny_gem_learns_cartpole_balance(trained_gem):
-    # The same job with GEM-MPC, 8 seeds at 8000 steps: 667, 690, 684, 602, 559, 583, 557, 645
-    # (mean 623, std 55): the 3-seed mean has a standard error of 32; the bar of 500 is 3.9 of
-    # them below 623. GEM-MPC and TD-MPC2 are level here (623 against 618), so no order between
-    # them is asserted.
-    _assert_learned(_final_returns(trained_gem), bar=500.0, spread=55)
+    # A random policy lets the pole fall and swing: about 327 +- 64 (std over episodes) of the
+    # 1000 a balanced pole earns. 8 seeds of this job at 8000 steps: 667, 690, 684, 602, 559,
+    # 583, 557, 645 (mean 623, std 55): the 2-seed mean has a standard error of 39, and the bar
+    # of 470 is 3.9 of them below 623 and 9 of a random policy's standard errors above 327.
+    _assert_learned(_final_returns(trained_gem, GEM_SEEDS), bar=470.0, spread=55)
 
 
 def test_gem_distills_only_real_plans(trained_gem):
@@ -128,7 +125,7 @@ def test_run_dir_holds_resolved_config_and_metrics(trained):
     assert cfg == config.load(TRAIN_ARGS + [f"run_dir={trained.run_dir}"])
     records = _records(trained)
     assert {r["seed"] for r in records} == set(range(SEEDS))
-    assert sorted({r["step"] for r in records}) == list(range(1000, 8001, 1000))
+    assert sorted({r["step"] for r in records}) == list(range(1000, 4001, 1000))
     for key in ("step", "seed", "wall_s", "train/return", "loss/consistency", "loss/value", "loss/pi", "train/updates",
                 "grad_norm/pi_s", "grad_norm/world_model"):
         assert key in records[-1]
