@@ -11,8 +11,8 @@ at 512 rows, 117 fp32 at 65536 rows).
 import os
 import sys
 
-from gem_mjx import bench
 from gem_mjx import config as config_lib
+from gem_mjx.host import bench
 from gem_mjx.train import make_env, make_train
 
 ALGOS = ("tdmpc2", "pompc", "gem_no_gpd", "gem", "bmpc", "pompc_lr")

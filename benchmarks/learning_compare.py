@@ -7,14 +7,15 @@ episodes per seed at the end), as the learning test does (with 2 seeds), and pri
 return of each seed. A random policy scores about 327 +- 64 here.
 """
 
-import json
 import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from gem_mjx import config, run  # noqa: E402
+from gem_mjx import config  # noqa: E402
+from gem_mjx.host import loop  # noqa: E402
+from gem_mjx.host.run_dir import read_metrics  # noqa: E402
 
 # tests/test_train.py's GEM_ARGS without its algo, with 3 seeds.
 TRAIN_ARGS = [
@@ -27,8 +28,8 @@ def main(algo: str, extra: list[str]) -> None:
     run_dir = Path(tempfile.mkdtemp()) / "run"
     args = [a for a in TRAIN_ARGS if not a.startswith("algo=")] + [f"algo={algo}", f"run_dir={run_dir}"] + extra
     start = time.time()
-    result = run.train(config.load(args), echo=lambda *_: None)
-    records = [json.loads(line) for line in (result.run_dir / "metrics.jsonl").read_text().splitlines()]
+    result = loop.train(config.load(args), echo=lambda *_: None)
+    records = read_metrics(result.run_dir)
     final = {r["seed"]: r["eval/return"] for r in records if r["step"] == result.steps and r.get("eval/return")}
     print(f"{algo} {' '.join(extra)}: final eval return per seed {final}, mean"
           f" {sum(final.values()) / len(final):.1f}, {time.time() - start:.0f} s")

@@ -10,17 +10,17 @@ import time
 import jax
 import jax.numpy as jnp
 
-from gem_mjx import agent, config
-from gem_mjx.world_model import Model
+from gem_mjx import acting, agent, config
+from gem_mjx.world_model import WorldModel
 
 
 def time_plan(cfg, num_envs, obs_dim=67, action_dim=21, repeats=5):
-    model = Model(cfg.model, obs_dim, action_dim)
+    model = WorldModel(cfg.model, obs_dim, action_dim)
     state = agent.init_agent(jax.random.PRNGKey(0), model, cfg)
     obs = jax.random.normal(jax.random.PRNGKey(1), (num_envs, obs_dim))
     prev = jnp.zeros((num_envs, cfg.planner.horizon, action_dim))
     first = jnp.zeros(num_envs, bool)
-    fn = jax.jit(lambda s, o, k: agent.act(s, o, prev, first, k, model, cfg, 0.99))
+    fn = jax.jit(lambda s, o, k: acting.act(s, o, prev, first, k, model, cfg, 0.99))
     start = time.perf_counter()
     compiled = fn.lower(state, obs, jax.random.PRNGKey(2)).compile()
     compile_s = time.perf_counter() - start

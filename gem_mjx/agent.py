@@ -1,9 +1,10 @@
-"""The agent of every variant: initialization, one gradient update, planning-based acting.
+"""The agent of every variant: its networks, its optimizer and one gradient update.
 
 One agent serves TD-MPC2, PO-MPC, BMPC and GEM-MPC; ``cfg.agent`` decides which policies
-and Q ensembles exist (``model_for``), how they learn (``update``) and how many MPPI
-branches plan (``act``). Everything is a pure function of an :class:`AgentState`; the
-training loop vmaps these over seeds and calls them inside one jitted scan.
+and Q ensembles exist (``model_for``) and how they learn (``update``: the config's mapping
+onto the losses of :mod:`gem_mjx.losses`); acting is :mod:`gem_mjx.acting`. Everything is a
+pure function of an :class:`AgentState`; the training loop vmaps these over seeds and calls
+them inside one jitted scan.
 
 One optax ``multi_transform`` optimizer holds three Adam groups: ``encoder`` (lr x
 ``enc_lr_scale``), ``model`` (dynamics, reward, termination, Q ensembles) and ``pi`` (eps
@@ -19,29 +20,37 @@ the running scales as they are.
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import optax
 
-from gem_mjx import losses, planner
-from gem_mjx.config import Config, is_tdmpc2, policy_roles
-from gem_mjx.planner import BranchedLatentModel, DecentralizedPlanResult, LatentModel
+from gem_mjx import gating, losses
+from gem_mjx.config import Config, bc_gate_lambda, policy_roles
 from gem_mjx.replay import Batch
 from gem_mjx.types import AgentState
-from gem_mjx.world_model import Model
+from gem_mjx.world_model import WorldModel
 
 _GROUP = {"encoder": "encoder", "dynamics": "model", "reward_head": "model", "termination_head": "model",
-          "qs": "model", "pi_head": "pi", "pi_heads": "pi"}
-_POLICY_PARTS = ("pi_head", "pi_heads")
+          "qs": "model", "policies": "pi"}
 
 
-def model_for(cfg: Config, obs_dim: int, action_dim: int, can_terminate: bool = False) -> Model:
+def model_for(cfg: Config, obs_dim: int, action_dim: int, can_terminate: bool = False) -> WorldModel:
     """The networks of ``cfg``'s variant: its policy roles, one Q ensemble per planning policy,
     and a termination head where ``model.termination`` (default: the task ``can_terminate``)."""
     termination = can_terminate if cfg.model.termination is None else cfg.model.termination
-    return Model(cfg.model, obs_dim, action_dim, policy_roles(cfg), tuple(cfg.agent.sampling_policies), termination)
+    return WorldModel(cfg.model, obs_dim, action_dim, policy_roles(cfg), tuple(cfg.agent.sampling_policies),
+                      termination)
+
+
+def kl_weight(cfg: Config, action_dim: int) -> float:
+    """The coefficient of a KL (or log-ratio) summed over the action: ``kl_coef / action_dim``.
+
+    ``agent.kl_coef`` is lambda per action dimension, in reward units: pi_s's objective is
+    ``Q - kl_coef * mean_d KL_d``, so the regularization does not grow with the action
+    dimension (61 on h1hand). The soft target and the reg gate use this same coefficient of
+    the summed KL, as eq:pompc_regQ_update and eq:KLRL_elbo require.
+    """
+    return cfg.agent.kl_coef / action_dim
 
 
 def param_labels(params):
@@ -66,29 +75,22 @@ def _clip_factor(norm, max_norm: float):
 
 def clip_by_part(grads, max_norm: float):
     """Clip the world-model part of ``grads`` and each policy's part on its own to ``max_norm``
-    (global norm within each part).
-
-    The policies of a variant are either one ``pi_head`` or the stacked ``pi_heads`` (row p
-    of every leaf is policy p).
+    (global norm within each part; row p of every ``policies`` leaf is policy p).
 
     Returns:
         (clipped grads, norm of the world-model part, float[P] norm of each policy's part).
     """
-    wm = {k: v for k, v in grads.items() if k not in _POLICY_PARTS}
+    wm = {k: v for k, v in grads.items() if k != "policies"}
     wm_norm = optax.tree.norm(wm)
     wm = jax.tree.map(lambda g: g * _clip_factor(wm_norm, max_norm), wm)
-    if "pi_heads" in grads:
-        leaves = jax.tree.leaves(grads["pi_heads"])
-        pi_norms = jnp.sqrt(sum(jnp.sum(g.reshape(g.shape[0], -1) ** 2, axis=1) for g in leaves))  # [P]
-        factor = _clip_factor(pi_norms, max_norm)
-        pi = {"pi_heads": jax.tree.map(lambda g: g * factor.reshape((-1,) + (1,) * (g.ndim - 1)), grads["pi_heads"])}
-    else:
-        pi_norms = optax.tree.norm(grads["pi_head"])[None]
-        pi = {"pi_head": jax.tree.map(lambda g: g * _clip_factor(pi_norms[0], max_norm), grads["pi_head"])}
-    return {**wm, **pi}, wm_norm, pi_norms
+    leaves = jax.tree.leaves(grads["policies"])
+    pi_norms = jnp.sqrt(sum(jnp.sum(g.reshape(g.shape[0], -1) ** 2, axis=1) for g in leaves))  # [P]
+    factor = _clip_factor(pi_norms, max_norm)
+    pi = jax.tree.map(lambda g: g * factor.reshape((-1,) + (1,) * (g.ndim - 1)), grads["policies"])
+    return {**wm, "policies": pi}, wm_norm, pi_norms
 
 
-def init_agent(key, model: Model, cfg: Config) -> AgentState:
+def init_agent(key, model: WorldModel, cfg: Config) -> AgentState:
     params = model.init(key)
     return AgentState(
         params=params,
@@ -100,7 +102,45 @@ def init_agent(key, model: Model, cfg: Config) -> AgentState:
     )
 
 
-def update(state: AgentState, batch: Batch, key, model: Model, cfg: Config, discount: float,
+def world_model_loss(model: WorldModel, params, state: AgentState, batch: Batch, key, cfg: Config, discount: float):
+    o = cfg.optim
+    return losses.world_model_loss(
+        model, params, state.target_qs, batch, key, discount=discount, kl_weight=kl_weight(cfg, model.action_dim),
+        rho=o.rho, consistency_coef=o.consistency_coef, reward_coef=o.reward_coef, value_coef=o.value_coef,
+        termination_coef=o.termination_coef)
+
+
+def policy_losses(model: WorldModel, params, zs, batch: Batch, scales: dict, key, cfg: Config):
+    """The losses of the variant's policies on the rollout latents zs float[H+1, B, L], each
+    weighted as the config says: pi_s (TD-MPC2's entropy bonus, or PO-MPC's KL pull to
+    pi_reg), pi_reg and pi_bc (gated distillation). ``scales``: the running scales
+    ``{"scale": Q's, "kl_scale": pi_bc's KL's}``. Returns (loss, (new scales, metrics))."""
+    a, g, o = cfg.agent, cfg.gating, cfg.optim
+    key_s, key_reg, key_bc = jax.random.split(key, 3)
+    roles = model.policy_roles
+    loss, metrics, new_scales = 0.0, {}, dict(scales)
+    if "s" in roles:
+        valid = jnp.concatenate([jnp.ones_like(batch.mask[:1]), batch.mask], axis=0)  # z_0 is always observed
+        entropy_coef = o.entropy_coef if a.pi_s_objective == "max_entropy" else 0.0
+        loss_s, (new_scales["scale"], m) = losses.pi_s_loss(
+            model, params, zs, valid, scales["scale"], key_s, rho=o.rho, tau=o.tau, entropy_coef=entropy_coef,
+            kl_coef=a.kl_coef)
+        loss, metrics = loss + loss_s, {**metrics, **m}
+    if "reg" in roles:
+        gate = gating.Gate(g.n_reg, kl_weight(cfg, model.action_dim), g.shared_latent_q) if g.gate_reg else None
+        loss_reg, m = losses.pi_reg_loss(model, params, zs, batch, key_reg, rho=o.rho, gate=gate)
+        loss, metrics = loss + a.reg_coef * loss_reg, {**metrics, **m}
+    if "bc" in roles:
+        gate = gating.Gate(g.n_bc, bc_gate_lambda(cfg), g.shared_latent_q) if g.gate_bc else None
+        loss_bc, (new_scales["kl_scale"], m) = losses.pi_bc_loss(
+            model, params, zs, batch, scales["kl_scale"], key_bc, rho=o.rho, tau=o.tau, divergence=a.bc_divergence,
+            entropy_coef=a.bc_entropy_coef, kl_scaled=a.bc_kl_scale, gate=gate)
+        loss, metrics = loss + a.bc_coef * loss_bc, {**metrics, **m}
+    metrics["loss/policies"] = loss
+    return loss, (new_scales, metrics)
+
+
+def update(state: AgentState, batch: Batch, key, model: WorldModel, cfg: Config, discount: float,
            train_policies=True):
     """One gradient update of every network of the variant. Returns (new state, metrics).
 
@@ -112,17 +152,10 @@ def update(state: AgentState, batch: Batch, key, model: Model, cfg: Config, disc
     scales = {"scale": state.scale, "kl_scale": state.kl_scale}
 
     def total_loss(params):
-        wm_loss, (zs, wm_metrics) = losses.world_model_loss(model, params, state.target_qs, batch, key_wm, cfg,
-                                                            discount)
-        if is_tdmpc2(cfg):
-            pi_loss, (new_scales, pi_metrics) = losses.policy_loss(
-                model, params, zs, batch.mask, state.scale, key_pi, cfg
-            )
-        else:
-            pi_loss, (new_scales, pi_metrics) = losses.sampling_policy_losses(
-                model, params, zs, batch, scales, key_pi, cfg
-            )
-        return wm_loss + pi_loss, ({**scales, **new_scales}, {**wm_metrics, **pi_metrics})
+        wm_loss, (zs, wm_metrics) = world_model_loss(model, params, state, batch, key_wm, cfg, discount)
+        pi_loss, (new_scales, pi_metrics) = policy_losses(model, params, jax.lax.stop_gradient(zs), batch, scales,
+                                                          key_pi, cfg)
+        return wm_loss + pi_loss, (new_scales, {**wm_metrics, **pi_metrics})
 
     grads, (new_scales, metrics) = jax.grad(total_loss, has_aux=True)(state.params)
     grads, wm_norm, pi_norms = clip_by_part(grads, cfg.optim.grad_clip_norm)
@@ -130,7 +163,7 @@ def update(state: AgentState, batch: Batch, key, model: Model, cfg: Config, disc
     params = optax.apply_updates(state.params, updates)
     if train_policies is not True:
         keep = lambda new, old: jax.tree.map(lambda n, o: jnp.where(train_policies, n, o), new, old)  # noqa: E731
-        params = {k: keep(v, state.params[k]) if k in _POLICY_PARTS else v for k, v in params.items()}
+        params = {**params, "policies": keep(params["policies"], state.params["policies"])}
         inner = dict(opt_state.inner_states)
         inner["pi"] = keep(inner["pi"], state.opt_state.inner_states["pi"])
         opt_state = opt_state._replace(inner_states=inner)
@@ -143,106 +176,3 @@ def update(state: AgentState, batch: Batch, key, model: Model, cfg: Config, disc
     new_state = AgentState(params=params, target_qs=target_qs, opt_state=opt_state, scale=new_scales["scale"],
                            kl_scale=new_scales["kl_scale"], updates=state.updates + 1)
     return new_state, metrics
-
-
-# ----------------------------------------------------------------------------- planning
-
-
-def num_branches(cfg: Config) -> int:
-    return len(cfg.agent.sampling_policies)
-
-
-def latent_model(model: Model, params, role: str = "s") -> LatentModel:
-    """One planning policy and its own Q at the horizon (eq:mppi_evaluation)."""
-
-    def terminal_value(z, key):
-        # Q at an action of the sampling policy, mean of 2 random heads.
-        key_pi, key_q = jax.random.split(key)
-        action = model.sample_policy(params, z, key_pi, role).action
-        return model.q_value(params, z, action, key_q, "avg", role=role)
-
-    return LatentModel(
-        next=lambda z, a: model.next(params, z, a),
-        reward=lambda z, a: model.reward(params, z, a),
-        policy=lambda z, key: model.sample_policy(params, z, key, role).action,
-        terminal_value=terminal_value,
-        terminated=_terminated(model, params),
-    )
-
-
-def _terminated(model: Model, params):
-    """The planner's termination model: 1.0 where the head predicts termination, or None."""
-    return (lambda z: model.terminated(params, z)) if model.termination else None
-
-
-def branched_latent_model(model: Model, params) -> BranchedLatentModel:
-    """pi_s (branch 0) and pi_bc (branch 1), scored with eq:alg_evaluation."""
-    index = jnp.array([model.policy_index("s"), model.policy_index("bc")])
-
-    def policy(z, key, branch):
-        mean, log_std = model.policy_dist(params, z, index[branch])
-        return model.sample_from(mean, log_std, key).action
-
-    def terminal_value(z, key):
-        # (Q_s(z_H, a ~ pi_s) + Q_bc(z_H, a ~ pi_bc)) / 2, each the mean of 2 random heads.
-        key_s, key_bc, key_q = jax.random.split(key, 3)
-        means, log_stds = model.policy_dists_of(params, z, (model.policy_index("s"), model.policy_index("bc")))
-        a_s = model.sample_from(means[0], log_stds[0], key_s).action
-        a_bc = model.sample_from(means[1], log_stds[1], key_bc).action
-        q = model.q_pair(params, z, jnp.stack([a_s, a_bc]), key_q)  # [2 ensembles, 2 heads, B]
-        return jnp.mean(q, axis=(0, 1))
-
-    return BranchedLatentModel(
-        next=lambda z, a: model.next(params, z, a),
-        reward=lambda z, a: model.reward(params, z, a),
-        policy=policy,
-        terminal_value=terminal_value,
-        terminated=_terminated(model, params),
-    )
-
-
-def planning_model(model: Model, cfg: Config) -> Model:
-    """The model the planner runs: the same parameters, matmuls in ``planner.plan_matmul_dtype``."""
-    dtype = cfg.planner.plan_matmul_dtype
-    if dtype is None or dtype == model.cfg.matmul_dtype:
-        return model
-    return dataclasses.replace(model, cfg=dataclasses.replace(model.cfg, matmul_dtype=dtype))
-
-
-def plan_latents(state: AgentState, z, init_means, key, model: Model, cfg: Config, discount: float,
-                 eval_mode: bool = False) -> DecentralizedPlanResult:
-    """Plan from latents z float[N, L], each branch from init_means float[N, branches, H, A]."""
-    model = planning_model(model, cfg)
-    keys = jax.random.split(key, z.shape[0])
-    if num_branches(cfg) == 1:
-        lm = latent_model(model, state.params, cfg.agent.sampling_policies[0])
-        result = jax.vmap(
-            lambda z0, mean0, k: planner.plan(lm, z0, mean0, k, cfg.planner, model.action_dim, discount, eval_mode)
-        )(z, init_means[:, 0], keys)
-        return DecentralizedPlanResult(
-            action=result.action, mean=result.mean, std=result.std, value=result.value, elite=result.elite,
-            selected=jnp.zeros(z.shape[0], jnp.int32), branch_values=result.value[:, None],
-            branch_means=result.mean[:, None],
-        )
-    blm = branched_latent_model(model, state.params)
-    a = cfg.agent
-    return jax.vmap(
-        lambda z0, means0, k: planner.plan_decentralized(
-            blm, z0, means0, k, cfg.planner, model.action_dim, discount, a.branch_pi_trajs, a.branch_elites, eval_mode
-        )
-    )(z, init_means, keys)
-
-
-def act(state: AgentState, obs, prev_means, is_first, key, model: Model, cfg: Config, discount: float,
-        eval_mode: bool = False) -> DecentralizedPlanResult:
-    """Plan for a batch of envs: obs float[N, obs], prev_means float[N, branches, H, A] (each
-    branch's last final mean, its warm start), is_first bool[N]."""
-    z = model.encode(state.params, obs)
-    init_means = jax.vmap(jax.vmap(planner.warm_start, in_axes=(0, None)))(prev_means, is_first)
-    return plan_latents(state, z, init_means, key, model, cfg, discount, eval_mode)
-
-
-def plan_target_mean(plan: DecentralizedPlanResult, cfg: Config):
-    """The first-action mean stored as the planning target: float[..., A]. ``"mean"``: the
-    selected branch's MPPI mean (the paper's a_P); ``"elite"``: its chosen elite (BMPC)."""
-    return plan.elite if cfg.agent.plan_target == "elite" else plan.mean[..., 0, :]

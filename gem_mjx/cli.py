@@ -11,7 +11,9 @@
     gem-mjx report RUN_DIR [RUN_DIR ...] [out=DIR exclude=reach reference=FILE.json at=STEP]
     gem-mjx record RUN_DIR [episodes=1 seed=I out=FILE.rrd] | --from-npz FILE.npz [out=FILE.rrd]
 
-Errors in arguments print one line ``gem-mjx: error: ...`` and exit with status 2.
+Errors in arguments print one line ``gem-mjx: error: ...`` and exit with status 2. This module
+owns the command line only (parsing, dispatch, tables, the compilation cache); each command's
+work is in ``gem_mjx.host`` (train, bench, report) or ``viz`` (record), imported when it runs.
 """
 
 from __future__ import annotations
@@ -56,7 +58,8 @@ def _cmd_config(args) -> int:
 
 
 def _cmd_train(args) -> int:
-    from gem_mjx import run
+    from gem_mjx.host import loop
+    from gem_mjx.host import run_dir as run_dir_lib
 
     options, rest = _take_options(args.overrides, {"resume": str, "resume_step": int, "overwrite": bool})
     resume, resume_step, overwrite = options.get("resume"), options.get("resume_step"), options.get("overwrite", False)
@@ -64,17 +67,11 @@ def _cmd_train(args) -> int:
         raise ConfigError("resume= and overwrite=true exclude each other")
     if resume_step is not None and resume is None:
         raise ConfigError("resume_step= needs resume=RUN_DIR")
-    cfg = run.resume_config(resume, rest) if resume is not None else config_lib.load(rest)
-    cfg = config_lib.validate(cfg)
-    available = config_lib.algo_config_names()
-    if cfg.train.algo not in available:
-        raise ConfigError(
-            f"algo '{cfg.train.algo}' is not available in this version of gem-mjx; available algos: "
-            + ", ".join(available)
-        )
+    cfg = run_dir_lib.resume_config(resume, rest) if resume is not None else config_lib.load(rest)
+    cfg = config_lib.check_algo_available(config_lib.validate(cfg))
     try:
-        result = run.train(cfg, resume=resume, resume_step=resume_step, overwrite=overwrite)
-    except KeyboardInterrupt:  # a second Ctrl-C: run.train said which checkpoint is intact
+        result = loop.train(cfg, resume=resume, resume_step=resume_step, overwrite=overwrite)
+    except KeyboardInterrupt:  # a second Ctrl-C: loop.train said which checkpoint is intact
         return 130
     return 1 if result.failed else 0
 
@@ -106,7 +103,7 @@ def _split_items(items, keys: dict, command: str, valid: str) -> tuple[list[str]
 
 
 def _cmd_report(args) -> int:
-    from gem_mjx import report
+    from gem_mjx.host import report
 
     dirs, options = _split_items(args.items, {"out": str, "exclude": str, "reference": str, "at": int}, "report",
                                  "out=DIR, exclude=SUFFIX[,SUFFIX] (or none), reference=FILE.json, at=STEP")
@@ -118,7 +115,7 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_record(args) -> int:
-    from gem_mjx import record
+    from viz import record
 
     dirs, options = _split_items(args.items, {"episodes": int, "seed": int, "out": str}, "record",
                                  "episodes=N, seed=I, out=FILE.rrd")
@@ -134,7 +131,7 @@ def _cmd_record(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from gem_mjx import bench
+    from gem_mjx.host import bench
 
     if args.target == "train":
         return _bench_train(args)
@@ -163,15 +160,12 @@ def bench_train_arguments(overrides) -> tuple[Config, dict]:
     """The validated config and the options (chunks, stages, compile_only) of ``bench train``."""
     options, rest = _take_options(overrides, {"chunks": int, "stages": bool, "compile_only": bool})
     options = {"chunks": 3, "stages": False, "compile_only": False, **options}
-    cfg = config_lib.validate(config_lib.load(rest))
-    if cfg.train.algo not in config_lib.algo_config_names():
-        raise ConfigError(f"algo '{cfg.train.algo}' is not available; available algos: "
-                          + ", ".join(config_lib.algo_config_names()))
+    cfg = config_lib.check_algo_available(config_lib.validate(config_lib.load(rest)))
     return cfg, options
 
 
 def _bench_train(args) -> int:
-    from gem_mjx import bench
+    from gem_mjx.host import bench
 
     cfg, options = bench_train_arguments(args.overrides)
     chunks, stages, compile_only = options["chunks"], options["stages"], options["compile_only"]
@@ -202,7 +196,7 @@ def _bench_train(args) -> int:
 
 
 def _bench_hardware(args) -> int:
-    from gem_mjx import bench
+    from gem_mjx.host import bench
 
     if args.overrides:
         raise ConfigError(f"bench hardware takes no options, got {' '.join(args.overrides)}")

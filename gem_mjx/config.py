@@ -234,7 +234,7 @@ class LoggingConfig:
 
 @dataclasses.dataclass(frozen=True)
 class CheckpointConfig:
-    """Orbax checkpoints of the whole train carry (see gem_mjx/checkpoint.py)."""
+    """Orbax checkpoints of the whole train carry (see gem_mjx/host/checkpoint.py)."""
 
     # Env steps per seed between checkpoints (0: only at the end and when stopped).
     checkpoint_every: int = 100_000
@@ -296,6 +296,15 @@ def model_size_names() -> list[str]:
 def algo_config_names() -> list[str]:
     """Algorithm variants that have a ``configs/<algo>.yaml``."""
     return sorted(p.stem for p in config_dir().glob("*.yaml") if p.stem != "defaults")
+
+
+def check_algo_available(cfg: Config) -> Config:
+    """Refuse a ``train.algo`` without a ``configs/<algo>.yaml`` (the one check of whether a
+    variant exists: ``algo=``, a saved or hand-written config, ``bench train``); return ``cfg``."""
+    available = algo_config_names()
+    if cfg.train.algo not in available:
+        raise ConfigError(f"unknown algo '{cfg.train.algo}'; valid algos: {', '.join(available)}")
+    return cfg
 
 
 def algo_description(name: str) -> str:
@@ -535,9 +544,7 @@ def load(overrides: Sequence[str] | Mapping[str, Any] = (), base: Config | None 
     if "config" in special:
         cfg = apply_mapping(Config(), _read_yaml(Path(special["config"])), source=str(special["config"]))
     if "algo" in special:
-        cfg = _apply(cfg, "train", "algo", special["algo"], "")
-        if cfg.train.algo not in algo_config_names():
-            raise ConfigError(f"unknown algo '{cfg.train.algo}'; valid algos: {', '.join(algo_config_names())}")
+        cfg = check_algo_available(_apply(cfg, "train", "algo", special["algo"], ""))
     # A saved config is already resolved: its algo file is re-applied only if algo= is given.
     algo_file = config_dir() / f"{cfg.train.algo}.yaml"
     if ("algo" in special or "config" not in special) and algo_file.is_file():
@@ -743,11 +750,6 @@ def policy_roles(cfg: Config) -> tuple[str, ...]:
     if "bc" in policies:
         roles.append("bc")
     return tuple(roles)
-
-
-def is_tdmpc2(cfg: Config) -> bool:
-    """Whether the variant is plain TD-MPC2 (max-entropy pi_s, one branch)."""
-    return cfg.agent.pi_s_objective == "max_entropy"
 
 
 def bc_gate_lambda(cfg: Config) -> float:

@@ -6,6 +6,10 @@
   (SimNorm for the encoder and the dynamics).
 * ``Ensemble``: ``nn.vmap`` of a module over a leading axis of independent parameters.
 
+Every submodule is named, so that a parameter path says what it is: an MLP's layers are
+``hidden_<i>`` and ``out``, a NormedLinear's are ``linear`` and ``norm``, an ensemble's
+stacked MLP is ``members`` (its leaves carry the member axis first).
+
 Weights are drawn from N(0, 0.02^2) and biases are zero (TD-MPC2's ``trunc_normal_(std=0.02)``
 truncates at +-2 absolute, i.e. at 100 std: a plain normal).
 
@@ -26,8 +30,9 @@ from gem_mjx.math import mish, simnorm
 WEIGHT_INIT = nn.initializers.normal(stddev=0.02)
 
 
-def dense(features: int, dtype: str, kernel_init=WEIGHT_INIT) -> Callable:
-    layer = nn.Dense(features, kernel_init=kernel_init, dtype=None if dtype == "float32" else jnp.dtype(dtype))
+def dense(features: int, dtype: str, kernel_init=WEIGHT_INIT, name: str | None = None) -> Callable:
+    layer = nn.Dense(features, kernel_init=kernel_init, dtype=None if dtype == "float32" else jnp.dtype(dtype),
+                     name=name)
     return lambda x: layer(x).astype(jnp.float32)
 
 
@@ -39,10 +44,10 @@ class NormedLinear(nn.Module):
 
     @nn.compact
     def __call__(self, x, train: bool = False):
-        x = dense(self.features, self.dtype)(x)
+        x = dense(self.features, self.dtype, name="linear")(x)
         if self.dropout > 0:
             x = nn.Dropout(self.dropout, deterministic=not train)(x)
-        x = nn.LayerNorm(epsilon=1e-5)(x)
+        x = nn.LayerNorm(epsilon=1e-5, name="norm")(x)
         return self.activation(x)
 
 
@@ -57,11 +62,12 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x, train: bool = False):
         for i, width in enumerate(self.hidden):
-            x = NormedLinear(width, dropout=self.dropout if i == 0 else 0.0, dtype=self.dtype)(x, train)
+            x = NormedLinear(width, dropout=self.dropout if i == 0 else 0.0, dtype=self.dtype,
+                             name=f"hidden_{i}")(x, train)
         if self.out_activation is not None:
-            return NormedLinear(self.out, activation=self.out_activation, dtype=self.dtype)(x, train)
+            return NormedLinear(self.out, activation=self.out_activation, dtype=self.dtype, name="out")(x, train)
         kernel_init = nn.initializers.zeros if self.zero_init_out else WEIGHT_INIT
-        return dense(self.out, self.dtype, kernel_init)(x)
+        return dense(self.out, self.dtype, kernel_init, name="out")(x)
 
 
 def simnorm_activation(group_size: int) -> Callable:
@@ -91,7 +97,8 @@ class Ensemble(nn.Module):
             out_axes=0,
             axis_size=self.size,
         )
-        return vmapped(self.hidden, self.out, None, self.dropout, self.zero_init_out, self.dtype)(x, train)
+        return vmapped(self.hidden, self.out, None, self.dropout, self.zero_init_out, self.dtype,
+                       name="members")(x, train)
 
 
 def concat(*xs):

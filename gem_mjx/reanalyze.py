@@ -15,26 +15,25 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 
-from gem_mjx import agent as agent_lib
+from gem_mjx import acting
 from gem_mjx.config import Config
 from gem_mjx.replay import Batch, ReplayState
 from gem_mjx.types import AgentState
-from gem_mjx.world_model import Model
+from gem_mjx.world_model import WorldModel
 
 
-def reanalyze(state: AgentState, replay: ReplayState, batch: Batch, key, model: Model, cfg: Config,
+def reanalyze(state: AgentState, replay: ReplayState, batch: Batch, key, model: WorldModel, cfg: Config,
               discount: float) -> tuple[ReplayState, Batch]:
     """Re-plan ``cfg.agent.reanalyze_batch`` sub-trajectories; returns (replay, batch) updated."""
     k = cfg.agent.reanalyze_batch
     horizon, action_dim = batch.action.shape[0], batch.action.shape[-1]
     obs = batch.obs[:horizon, :k]  # [H, k, obs]: the states the stored plans were made at
     z = model.encode(state.params, obs.reshape((horizon * k,) + obs.shape[2:]))
-    cold = jnp.zeros((horizon * k, agent_lib.num_branches(cfg), horizon, action_dim))
-    plan = agent_lib.plan_latents(state, z, cold, key, exploring_model(model, cfg), cfg, discount)
-    new_mean = agent_lib.plan_target_mean(plan, cfg).reshape(horizon, k, action_dim)
+    cold = jnp.zeros((horizon * k, acting.num_branches(cfg), horizon, action_dim))
+    plan = acting.plan_latents(state, z, cold, key, exploring_model(model, cfg), cfg, discount)
+    new_mean = acting.plan_target_mean(plan, cfg).reshape(horizon, k, action_dim)
     new_std = plan.std[:, 0].reshape(horizon, k, action_dim)
 
     valid = batch.mask[:, :k] > 0  # [H, k]
@@ -54,7 +53,7 @@ def reanalyze(state: AgentState, replay: ReplayState, batch: Batch, key, model: 
     return replay, batch
 
 
-def exploring_model(model: Model, cfg: Config) -> Model:
+def exploring_model(model: WorldModel, cfg: Config) -> WorldModel:
     """The model whose policies plan in reanalyze: their log std mapped into
     ``agent.reanalyze_log_std_min/max`` where set (BMPC), else the model itself."""
     a = cfg.agent

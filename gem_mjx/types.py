@@ -22,7 +22,7 @@ from gem_mjx.replay import ReplayState
 class AgentState:
     """Everything that learning updates, for one seed."""
 
-    params: dict[str, Any]  # world model + policy (gem_mjx.world_model.WorldModel)
+    params: dict[str, Any]  # gem_mjx.world_model.WorldModelNetwork parameters: world model, policies, Q ensembles
     target_qs: dict[str, Any]  # polyak average of params["qs"]
     opt_state: Any  # one optax multi_transform state
     scale: jax.Array  # float32[] running 5-95 percentile range of Q (>= 1)

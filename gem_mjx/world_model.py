@@ -1,33 +1,36 @@
 """TD-MPC2's implicit world model: encoder, latent dynamics, reward, policies, Q ensembles.
 
-All heads are one flax module with named methods; parameters form one tree
-``{"encoder", "dynamics", "reward_head", "pi_head" | "pi_heads", "qs"}``. Target Q parameters
-live beside it (same structure as ``params["qs"]``) and are used by passing them in place of
-``params["qs"]``.
+Two names: :class:`WorldModelNetwork` is the flax module (the parameters' structure);
+:class:`WorldModel` is the pure facade that every other module calls, functions of a
+parameter tree ``{"encoder", "dynamics", "reward_head", "policies", "qs"[, "termination_head"]}``.
+Target Q parameters have the structure of ``params["qs"]`` and are passed as ``target=``.
 
-Networks that play the same role are stacked on a leading axis, so that one batched matmul
-serves them all:
+"One" is a case of "many": the policies are always a stacked set of P >= 1 roles
+(``policy_roles``: TD-MPC2 and BMPC have one, GEM-MPC ``("s", "reg", "bc")``) and the Q
+functions always G >= 1 ensembles of ``num_q`` heads each (``q_roles``: one per planning
+policy, ``Q_s`` first, then ``Q_bc``), each set one batched matmul. The surface:
 
-- policies: one ``pi_head`` when the variant has one policy (TD-MPC2, BMPC), else
-  ``pi_heads`` with one row per role of ``policy_roles`` (``s``, ``reg``, ``bc``);
-- Q: ``qs`` holds ``len(q_roles) * num_q`` heads, ``num_q`` consecutive heads per role
-  (``Q_s`` first, then ``Q_bc``).
+- ``encode``, ``next``, ``reward`` (``reward_logits``), ``terminated`` (``termination_logit``);
+- ``pi(params, z, roles)``: pre-squash (mean, log std) of the chosen policies, and
+  ``sample(mean, log_std, key)`` / ``sample_pi(params, z, key, role)`` of a tanh-Gaussian;
+- ``q(params, z, a, key, reduce, roles, target)``: every head's logits, or two random heads'
+  values (``pair``), their ``min`` or ``avg``, for the chosen ensembles.
 
-With ``termination`` (tasks that can end early, e.g. a fall) a ``termination_head`` predicts
+With ``termination`` (tasks that can end early, e.g. a fall) a termination head predicts
 from a latent the logit that the episode terminated on reaching it (TD-MPC2's episodic head).
 
-Shapes: ``obs`` float[..., obs_dim], ``z`` float[..., latent], ``a`` float[..., action_dim];
-Q logits are float[heads, ..., num_bins].
+Shapes: ``obs`` float[..., obs_dim], ``z`` float[..., latent], ``a`` float[..., action_dim].
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from gem_mjx import math as gm
@@ -35,7 +38,18 @@ from gem_mjx.config import ModelConfig
 from gem_mjx.networks import MLP, Ensemble, NormedLinear, concat, simnorm_activation
 
 
-class WorldModel(nn.Module):
+def policy_ensemble(c: ModelConfig, size: int, action_dim: int) -> Ensemble:
+    return Ensemble(size, (c.mlp_dim, c.mlp_dim), 2 * action_dim, dtype=c.matmul_dtype)
+
+
+def q_ensemble(c: ModelConfig, size: int) -> Ensemble:
+    return Ensemble(size, (c.mlp_dim, c.mlp_dim), c.num_bins, dropout=c.dropout, zero_init_out=True,
+                    dtype=c.matmul_dtype)
+
+
+class WorldModelNetwork(nn.Module):
+    """The flax module: its setup names the parameter tree's top-level parts."""
+
     cfg: ModelConfig
     action_dim: int
     num_policies: int = 1
@@ -50,14 +64,8 @@ class WorldModel(nn.Module):
         self.encoder = MLP(enc_hidden, c.latent_dim, out_activation=sim, dtype=dt)
         self.dynamics = MLP((c.mlp_dim, c.mlp_dim), c.latent_dim, out_activation=sim, dtype=dt)
         self.reward_head = MLP((c.mlp_dim, c.mlp_dim), c.num_bins, zero_init_out=True, dtype=dt)
-        if self.num_policies == 1:
-            self.pi_head = policy_mlp(c, self.action_dim)
-        else:
-            self.pi_heads = Ensemble(self.num_policies, (c.mlp_dim, c.mlp_dim), 2 * self.action_dim, dtype=dt)
-        self.qs = Ensemble(
-            self.num_q_groups * c.num_q, (c.mlp_dim, c.mlp_dim), c.num_bins, dropout=c.dropout, zero_init_out=True,
-            dtype=dt,
-        )
+        self.policies = policy_ensemble(c, self.num_policies, self.action_dim)
+        self.qs = q_ensemble(c, self.num_q_groups * c.num_q)
         if self.termination:
             self.termination_head = MLP((c.mlp_dim, c.mlp_dim), 1, dtype=dt)
 
@@ -67,34 +75,18 @@ class WorldModel(nn.Module):
     def next(self, z, a):
         return self.dynamics(concat(z, a))
 
-    def reward(self, z, a):
+    def reward_logits(self, z, a):
         return self.reward_head(concat(z, a))
-
-    def pi_raw(self, z):
-        """Pre-squash (mean, log_std) of every policy: float[P, ..., A] each."""
-        out = self.pi_head(z)[None] if self.num_policies == 1 else self.pi_heads(z)
-        return split_policy_output(out, self.cfg)
-
-    def q(self, z, a, train: bool = False):
-        return self.qs(concat(z, a), train)
 
     def termination_logit(self, z):
         return self.termination_head(z)[..., 0]
 
     def __call__(self, obs, a):
-        # Touches every head once so that `init` creates all parameters.
-        z = self.encode(obs)
-        heads = (self.next(z, a), self.reward(z, a), self.pi_raw(z), self.q(z, a))
-        return heads + ((self.termination_logit(z),) if self.termination else ())
-
-
-def policy_mlp(c: ModelConfig, action_dim: int) -> MLP:
-    return MLP((c.mlp_dim, c.mlp_dim), 2 * action_dim, dtype=c.matmul_dtype)
-
-
-def q_ensemble(c: ModelConfig, heads: int) -> Ensemble:
-    return Ensemble(heads, (c.mlp_dim, c.mlp_dim), c.num_bins, dropout=c.dropout, zero_init_out=True,
-                    dtype=c.matmul_dtype)
+        # Touches every part once so that `init` creates all parameters.
+        z = self.encoder(obs)
+        za = concat(z, a)
+        heads = (self.dynamics(za), self.reward_head(za), self.policies(z), self.qs(za))
+        return heads + ((self.termination_head(z),) if self.termination else ())
 
 
 def split_policy_output(out, c: ModelConfig):
@@ -111,15 +103,19 @@ class PolicySample:
     log_std: jax.Array  # float[..., A], pre-squash
     gaussian_mean: jax.Array  # float[..., A], pre-squash mean
     log_prob: jax.Array  # float[...], of the squashed sample
-    scaled_entropy: jax.Array  # float[...], TD-MPC2's entropy term (see `sample_from`)
+    scaled_entropy: jax.Array  # float[...], TD-MPC2's entropy term (see `sample`)
     gaussian_sample: jax.Array  # float[..., A], the pre-squash sample (atanh of action)
 
 
-@dataclasses.dataclass(frozen=True)
-class Model:
-    """Pure functions over a parameter tree, built from a :class:`WorldModel`.
+def _part(params, name: str, sub: str = "members"):
+    return params[name][sub]
 
-    ``policy_roles`` names the policy networks in parameter order (TD-MPC2: ``("s",)``;
+
+@dataclasses.dataclass(frozen=True)
+class WorldModel:
+    """Pure functions over a parameter tree of :class:`WorldModelNetwork`.
+
+    ``policy_roles`` names the stacked policies in parameter order (TD-MPC2: ``("s",)``;
     GEM-MPC: ``("s", "reg", "bc")``); ``q_roles`` names the Q ensembles (one per planning
     policy: ``("s",)``, ``("bc",)`` or ``("s", "bc")``).
     """
@@ -132,26 +128,27 @@ class Model:
     termination: bool = False
 
     @property
-    def module(self) -> WorldModel:
-        return WorldModel(self.cfg, self.action_dim, len(self.policy_roles), len(self.q_roles), self.termination)
+    def network(self) -> WorldModelNetwork:
+        return WorldModelNetwork(self.cfg, self.action_dim, len(self.policy_roles), len(self.q_roles),
+                                 self.termination)
 
     def init(self, key) -> dict[str, Any]:
-        variables = self.module.init(
-            {"params": key}, jnp.zeros((1, self.obs_dim)), jnp.zeros((1, self.action_dim))
-        )
+        variables = self.network.init({"params": key}, jnp.zeros((1, self.obs_dim)), jnp.zeros((1, self.action_dim)))
         return dict(variables["params"])
 
-    def _apply(self, params, method, *args, rngs=None):
-        return self.module.apply({"params": params}, *args, method=method, rngs=rngs)
+    def _apply(self, params, method, *args):
+        return self.network.apply({"params": params}, *args, method=method)
+
+    # ------------------------------------------------------------------ latent model
 
     def encode(self, params, obs):
-        return self._apply(params, WorldModel.encode, obs)
+        return self._apply(params, WorldModelNetwork.encode, obs)
 
     def next(self, params, z, a):
-        return self._apply(params, WorldModel.next, z, a)
+        return self._apply(params, WorldModelNetwork.next, z, a)
 
     def reward_logits(self, params, z, a):
-        return self._apply(params, WorldModel.reward, z, a)
+        return self._apply(params, WorldModelNetwork.reward_logits, z, a)
 
     def reward(self, params, z, a):
         c = self.cfg
@@ -159,123 +156,39 @@ class Model:
 
     def termination_logit(self, params, z):
         """float[...]: logit that the episode terminated on reaching latent z (needs ``termination``)."""
-        return self._apply(params, WorldModel.termination_logit, z)
+        return self._apply(params, WorldModelNetwork.termination_logit, z)
 
     def terminated(self, params, z):
         """float[...] 1.0 where the termination head predicts a termination (probability > 0.5), else 0.0."""
         return (self.termination_logit(params, z) > 0.0).astype(jnp.float32)
-
-    # ------------------------------------------------------------------ Q ensembles
-
-    def q_index(self, role: str) -> int:
-        return self.q_roles.index(role)
-
-    def q_logits(self, params, z, a, qs_params=None, dropout_key=None):
-        """float[heads, ..., num_bins] of every Q head at the same (z, a); ``qs_params``
-        replaces ``params["qs"]`` (target Qs); a ``dropout_key`` turns dropout on (training)."""
-        if qs_params is not None:
-            params = {**params, "qs": qs_params}
-        train = dropout_key is not None
-        rngs = {"dropout": dropout_key} if train else None
-        return self._apply(params, WorldModel.q, z, a, train, rngs=rngs)
-
-    def q_value(self, params, z, a, key, reduce: str, qs_params=None, dropout_key=None, role: str | None = None):
-        """Scalar Q from two distinct randomly chosen heads of one ensemble (``role``, default
-        the first): their ``"min"`` or ``"avg"``."""
-        c = self.cfg
-        if len(self.q_roles) == 1:
-            logits = self.q_logits(params, z, a, qs_params, dropout_key)
-        else:
-            qs = params["qs"] if qs_params is None else qs_params
-            g = self.q_index(role or self.q_roles[0])
-            group = jax.tree.map(lambda x: x[g * c.num_q:(g + 1) * c.num_q], qs)
-            logits = self._q_heads(group, c.num_q, z, a, dropout_key)
-        heads = jax.random.choice(key, c.num_q, (2,), replace=False)
-        values = gm.two_hot_inv(logits[heads], c.num_bins, c.vmin, c.vmax)
-        return _reduce(values, reduce)
-
-    def _q_heads(self, qs_params, heads: int, z, a, dropout_key=None):
-        train = dropout_key is not None
-        rngs = {"dropout": dropout_key} if train else None
-        return q_ensemble(self.cfg, heads).apply({"params": qs_params}, concat(z, a), train, rngs=rngs)
-
-    def q_pair(self, params, z, a, key, qs_params=None, dropout_key=None, roles=None):
-        """Two random heads of each ensemble of ``roles`` (default all), each at its own
-        action: float[G, 2, ...].
-
-        ``a`` is float[G, ..., A] (ensemble g evaluated at ``a[g]``), ``z`` is shared. Only the
-        2 chosen heads of each ensemble run (their parameters are gathered), as one batched
-        computation over the G ensembles.
-        """
-        c = self.cfg
-        roles = self.q_roles if roles is None else roles
-        qs = params["qs"] if qs_params is None else qs_params
-        heads = jax.random.choice(key, c.num_q, (2,), replace=False)
-        groups = jnp.array([self.q_index(r) for r in roles])
-        index = groups[:, None] * c.num_q + heads[None, :]  # [G, 2]
-        chosen = jax.tree.map(lambda x: x[index], qs)  # leaves [G, 2, ...]
-        keys = None if dropout_key is None else jax.random.split(dropout_key, len(roles))
-        logits = jax.vmap(lambda p, ag, k: self._q_heads(p, 2, z, ag, k))(chosen, a, keys)
-        return gm.two_hot_inv(logits, c.num_bins, c.vmin, c.vmax)
-
-    def q_pair_at_actions(self, params, z, a, key, roles=None):
-        """:meth:`q_pair` at N actions per latent: float[G, 2, N, ...] for z float[..., L] and
-        a float[G, N, ..., A] (no dropout).
-
-        Q's first layer is linear in concat(z, a), so its latent part ``z @ W_z`` runs once per
-        latent and is shared by the N actions: the gates evaluate 1 + N actions per latent,
-        and the latent part is 512 of the layer's 512 + A inputs. Same heads as ``q_pair`` for
-        the same key; the rest of each head is the module's own layers.
-        """
-        c = self.cfg
-        roles = self.q_roles if roles is None else roles
-        heads = jax.random.choice(key, c.num_q, (2,), replace=False)
-        groups = jnp.array([self.q_index(r) for r in roles])
-        index = groups[:, None] * c.num_q + heads[None, :]  # [G, 2]
-        chosen = jax.tree.map(lambda x: x[index], params["qs"]["VmapMLP_0"])  # leaves [G, 2, ...]
-        lead = z.shape[:-1]
-        flat_z = z.reshape(-1, z.shape[-1])
-        flat_a = a.reshape(a.shape[:2] + (-1, a.shape[-1]))  # [G, N, M, A]
-        head = lambda p, a_g: _q_head_shared_latent(p, flat_z, a_g, c)  # noqa: E731
-        logits = jax.vmap(jax.vmap(head, in_axes=(0, None)), in_axes=(0, 0))(chosen, flat_a)  # [G, 2, N, M, bins]
-        logits = logits.reshape(logits.shape[:3] + lead + (c.num_bins,))
-        return gm.two_hot_inv(logits, c.num_bins, c.vmin, c.vmax)
 
     # ------------------------------------------------------------------ policies
 
     def policy_index(self, role: str) -> int:
         return self.policy_roles.index(role)
 
-    def policy_dists(self, params, z):
-        """Pre-squash (mean, log_std) of every policy at the same z: float[P, ..., A] each."""
-        return self._apply(params, WorldModel.pi_raw, z)
+    def pi(self, params, z, roles=None):
+        """Pre-squash (mean, log_std) of the policies ``roles`` at the same z: float[len, ..., A] each.
 
-    def policy_dists_of(self, params, z, indices):
-        """Pre-squash (mean, log_std) of the policies ``indices`` only: float[len, ..., A] each
-        (their parameters are gathered; the other heads do not run). Needs ``pi_heads``."""
-        heads = jax.tree.map(lambda x: x[jnp.asarray(indices)], params["pi_heads"])
-        out = Ensemble(len(indices), (self.cfg.mlp_dim, self.cfg.mlp_dim), 2 * self.action_dim,
-                       dtype=self.cfg.matmul_dtype).apply(
-            {"params": heads}, z)
+        ``roles``: role names (default all), or int32 indices (traced ones too: a branch
+        chosen inside a vmap). Only the chosen policies run (their parameters are gathered).
+        """
+        members = _part(params, "policies")
+        if roles is None:
+            size = len(self.policy_roles)
+        else:
+            index = _indices(roles, self.policy_index)
+            members = jax.tree.map(lambda x: x[index], members)
+            size = index.shape[0]
+        out = policy_ensemble(self.cfg, size, self.action_dim).apply({"params": {"members": members}}, z)
         return split_policy_output(out, self.cfg)
 
-    def policy_dist(self, params, z, index):
-        """Pre-squash (mean, log_std) of policy ``index`` (an int or a traced int32 scalar)."""
-        if len(self.policy_roles) == 1:
-            mean, log_std = self.policy_dists(params, z)
-            return mean[0], log_std[0]
-        head = jax.tree.map(lambda x: x[index], params["pi_heads"]["VmapMLP_0"])
-        out = policy_mlp(self.cfg, self.action_dim).apply({"params": head}, z)
-        return split_policy_output(out, self.cfg)
+    def sample_pi(self, params, z, key, role: str = "s") -> PolicySample:
+        """Reparameterized sample of one policy (default pi_s, TD-MPC2's prior)."""
+        mean, log_std = self.pi(params, z, (role,))
+        return self.sample(mean[0], log_std[0], key)
 
-    def sample_policy(self, params, z, key, role: str = "s") -> PolicySample:
-        """Reparameterized sample of one tanh-Gaussian policy (default pi_s / TD-MPC2's prior)."""
-        if len(self.policy_roles) == 1:
-            mean, log_std = self.policy_dists(params, z)
-            return self.sample_from(mean[0], log_std[0], key)
-        return self.sample_from(*self.policy_dist(params, z, self.policy_index(role)), key)
-
-    def sample_from(self, mean, log_std, key) -> PolicySample:
+    def sample(self, mean, log_std, key) -> PolicySample:
         """Reparameterized sample of the tanh-squashed N(mean, exp(log_std)).
 
         ``scaled_entropy`` follows TD-MPC2: minus the pre-squash Gaussian log-probability
@@ -296,11 +209,92 @@ class Model:
             gaussian_sample=sample,
         )
 
+    # ------------------------------------------------------------------ Q ensembles
+
+    def q_index(self, role: str) -> int:
+        return self.q_roles.index(role)
+
+    def q(self, params, z, a, key=None, reduce: str = "min", roles: Sequence[str] | None = None, target=None,
+          dropout_key=None, share_latent: bool = False):
+        """Q of the ensembles ``roles`` (default all, in ``q_roles`` order) at (z, a).
+
+        Args:
+            a: float[..., A] shared by the ensembles, or float[G, ..., A] (ensemble g at
+                ``a[g]``); with ``share_latent`` float[G, N, ..., A], N actions per latent.
+            key: picks two distinct heads, the same two in every ensemble (not for ``logits``).
+            reduce: ``"logits"``: every head's logits, float[G, num_q, ..., bins];
+                ``"pair"``: the two heads' values, float[G, 2, ...]; ``"min"`` / ``"avg"`` of
+                them: float[G, ...].
+            target: target Q parameters in place of ``params["qs"]``.
+            dropout_key: turns dropout on (training).
+            share_latent: Q's first layer is linear in concat(z, a), so its latent part runs
+                once per latent and is shared by the N actions (values equal up to float
+                rounding; no dropout): the gates evaluate 1 + N actions per latent.
+        """
+        c = self.cfg
+        roles = self.q_roles if roles is None else tuple(roles)
+        members = _part({"qs": params["qs"] if target is None else target}, "qs")
+        groups = np.array([self.q_index(r) for r in roles])
+        if reduce == "logits":
+            if tuple(roles) == self.q_roles:  # every head: a free reshape, no gather
+                chosen = jax.tree.map(lambda x: x.reshape((len(roles), c.num_q) + x.shape[1:]), members)
+            else:
+                index = groups[:, None] * c.num_q + np.arange(c.num_q)[None, :]
+                chosen = jax.tree.map(lambda x: x[index], members)
+        else:
+            heads = jax.random.choice(key, c.num_q, (2,), replace=False)
+            index = jnp.asarray(groups)[:, None] * c.num_q + heads[None, :]  # [G, 2]
+            chosen = jax.tree.map(lambda x: x[index], members)  # leaves [G, 2, ...]
+        size = c.num_q if reduce == "logits" else 2
+        if share_latent:
+            logits = _q_shared_latent(chosen, z, a, c)
+        else:
+            per_group = a.ndim == z.ndim + 1
+            keys = None if dropout_key is None else jax.random.split(dropout_key, len(roles))
+            apply = lambda p, ag, k: _q_heads(c, size, p, z, ag, k)  # noqa: E731
+            logits = jax.vmap(apply, in_axes=(0, 0 if per_group else None, None if keys is None else 0))(
+                chosen, a, keys)
+        if reduce == "logits":
+            return logits
+        values = gm.two_hot_inv(logits, c.num_bins, c.vmin, c.vmax)  # [G, 2, ...]
+        if reduce == "pair":
+            return values
+        if reduce == "min":
+            return jnp.min(values, axis=1)
+        if reduce == "avg":
+            return jnp.mean(values, axis=1)
+        raise ValueError(f"unknown Q reduction '{reduce}'; valid: logits, pair, min, avg")
+
+
+def _indices(roles, index_of) -> jax.Array:
+    if isinstance(roles, (tuple, list)) and all(isinstance(r, str) for r in roles):
+        return np.array([index_of(r) for r in roles])
+    return jnp.atleast_1d(jnp.asarray(roles, jnp.int32))
+
+
+def _q_heads(c: ModelConfig, size: int, members, z, a, dropout_key=None):
+    """``size`` stacked Q heads (their ``members`` parameters) at (z, a): logits float[size, ..., bins]."""
+    train = dropout_key is not None
+    rngs = {"dropout": dropout_key} if train else None
+    return q_ensemble(c, size).apply({"params": {"members": members}}, concat(z, a), train, rngs=rngs)
+
+
+def _q_shared_latent(chosen, z, a, c: ModelConfig):
+    """Q heads ``chosen`` (leaves [G, K, ...]) at z float[..., L] and a float[G, N, ..., A]:
+    logits float[G, K, N, ..., bins], the first layer's latent part once per latent."""
+    lead = z.shape[:-1]
+    flat_z = z.reshape(-1, z.shape[-1])
+    flat_a = a.reshape(a.shape[:2] + (-1, a.shape[-1]))  # [G, N, M, A]
+    head = lambda p, a_g: _q_head_shared_latent(p, flat_z, a_g, c)  # noqa: E731
+    logits = jax.vmap(jax.vmap(head, in_axes=(0, None)), in_axes=(0, 0))(chosen, flat_a)  # [G, K, N, M, bins]
+    return logits.reshape(logits.shape[:3] + lead + (c.num_bins,))
+
 
 def _q_head_shared_latent(p, z, a, c: ModelConfig):
     """One Q head (its params ``p``) at z float[M, L] and each of a float[N, M, A]: logits
-    float[N, M, bins]. The first Dense is split into its latent and action rows."""
-    kernel, bias = p["NormedLinear_0"]["Dense_0"]["kernel"], p["NormedLinear_0"]["Dense_0"]["bias"]
+    float[N, M, bins]. The first layer's Dense is split into its latent and action rows."""
+    first = p["hidden_0"]
+    kernel, bias = first["linear"]["kernel"], first["linear"]["bias"]
     latent = z.shape[-1]
     low = None if c.matmul_dtype == "float32" else jnp.dtype(c.matmul_dtype)
 
@@ -310,21 +304,9 @@ def _q_head_shared_latent(p, z, a, c: ModelConfig):
         return jnp.dot(x.astype(low), w.astype(low), preferred_element_type=jnp.float32)
 
     pre = matmul(z, kernel[:latent])[None] + matmul(a, kernel[latent:]) + bias  # [N, M, H]
-    x = gm.mish(nn.LayerNorm(epsilon=1e-5).apply({"params": p["NormedLinear_0"]["LayerNorm_0"]}, pre))
+    x = gm.mish(nn.LayerNorm(epsilon=1e-5).apply({"params": first["norm"]}, pre))
     i = 1
-    while f"NormedLinear_{i}" in p:
-        x = NormedLinear(x.shape[-1], dtype=c.matmul_dtype).apply({"params": p[f"NormedLinear_{i}"]}, x)
+    while f"hidden_{i}" in p:
+        x = NormedLinear(x.shape[-1], dtype=c.matmul_dtype).apply({"params": p[f"hidden_{i}"]}, x)
         i += 1
-    return MLP((), c.num_bins, dtype=c.matmul_dtype).apply({"params": {"Dense_0": p["Dense_0"]}}, x)
-
-
-def _reduce(values, reduce: str):
-    if reduce == "min":
-        return jnp.min(values, axis=0)
-    if reduce == "avg":
-        return jnp.mean(values, axis=0)
-    raise ValueError(f"unknown Q reduction '{reduce}'; valid: min, avg")
-
-
-def param_count(params) -> int:
-    return int(sum(x.size for x in jax.tree.leaves(params)))
+    return MLP((), c.num_bins, dtype=c.matmul_dtype).apply({"params": {"out": p["out"]}}, x)

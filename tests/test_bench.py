@@ -11,8 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gem_mjx import agent, bench, cli
+from gem_mjx import acting, agent, cli
 from gem_mjx import config as config_lib
+from gem_mjx.host import bench
 
 
 def _models():
@@ -32,7 +33,7 @@ def test_bf16_matmuls_keep_float32_parameters_and_outputs_close_to_float32():
     a = jax.random.uniform(jax.random.PRNGKey(2), (32, 3), minval=-1, maxval=1)
     for name, f in (("encode", lambda m: m.encode(params, obs)),
                     ("next", lambda m: m.next(params, m.encode(params, obs), a)),
-                    ("q", lambda m: m.q_logits(params, m.encode(params, obs), a)),
+                    ("q", lambda m: m.q(params, m.encode(params, obs), a, reduce="logits")),
                     ("reward", lambda m: m.reward(params, m.encode(params, obs), a))):
         ref, low = np.asarray(f(m32)), f(m16)
         assert low.dtype == jnp.float32, name
@@ -62,13 +63,13 @@ def test_q_at_many_actions_per_latent_equals_q_at_broadcast_latents(dtype, tol):
     z = jax.random.normal(jax.random.PRNGKey(1), (2, 6, 16))  # [T, B, L]
     a = jax.random.uniform(jax.random.PRNGKey(2), (2, 4, 2, 6, 3), minval=-1, maxval=1)  # [G, N, T, B, A]
     key = jax.random.PRNGKey(3)
-    fast = model.q_pair_at_actions(params, z, a, key, roles=("s", "bc"))
-    reference = model.q_pair(params, jnp.broadcast_to(z, (4,) + z.shape), a, key, roles=("s", "bc"))
+    fast = model.q(params, z, a, key, "pair", roles=("s", "bc"), share_latent=True)
+    reference = model.q(params, jnp.broadcast_to(z, (4,) + z.shape), a, key, "pair", roles=("s", "bc"))
     assert fast.shape == reference.shape == (2, 2, 4, 2, 6)
     scale = float(jnp.max(jnp.abs(reference)))
     assert scale > 0.5
     np.testing.assert_allclose(np.asarray(fast), np.asarray(reference), atol=tol * scale)
-    one_role = model.q_pair_at_actions(params, z, a[1:], key, roles=("bc",))
+    one_role = model.q(params, z, a[1:], key, "pair", roles=("bc",), share_latent=True)
     np.testing.assert_allclose(np.asarray(one_role[0]), np.asarray(fast[1]), atol=1e-6 * scale)
 
 
@@ -78,7 +79,7 @@ def test_plan_matmul_dtype_changes_planning_only():
     state = agent.init_agent(jax.random.PRNGKey(0), model, cfg)
     obs, key = jnp.zeros((2, 5)), jax.random.PRNGKey(1)
     means = jnp.zeros((2, 2, cfg.planner.horizon, 3))
-    act = jax.jit(lambda s, o: agent.act(s, o, means, jnp.ones(2, bool), key, model, cfg, 0.99).action)
+    act = jax.jit(lambda s, o: acting.act(s, o, means, jnp.ones(2, bool), key, model, cfg, 0.99).action)
     assert "bf16" in act.lower(state, obs).as_text()
     from gem_mjx import replay
 

@@ -16,7 +16,8 @@ import jax
 import numpy as np
 import pytest
 
-from gem_mjx import checkpoint, cli, config, run
+from gem_mjx import cli, config
+from gem_mjx.host import checkpoint, loop
 
 ARGS = ["algo=tdmpc2", "preset=tiny", "task=cartpole-balance", "num_envs=2", "seed_steps=100", "steps=1000",
         "seeds=2", "log_every=50", "eval_every=500", "eval_episodes=1", "episode_length=100", "capacity=1000",
@@ -162,7 +163,7 @@ def test_existing_run_dir_is_refused_unless_resume_or_overwrite(tmp_path):
     run_dir.mkdir()
     (run_dir / "metrics.jsonl").write_text("{}\n")
     with pytest.raises(config.ConfigError, match=r"already exists.*resume=.*overwrite=true"):
-        run.train(config.load(ARGS + ["steps=100", f"run_dir={run_dir}"]), echo=lambda *_: None)
+        loop.train(config.load(ARGS + ["steps=100", f"run_dir={run_dir}"]), echo=lambda *_: None)
     assert (run_dir / "metrics.jsonl").read_text() == "{}\n"
 
 
@@ -186,10 +187,10 @@ def test_unwritable_or_full_disk_is_refused_before_training(tmp_path, monkeypatc
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(config.ConfigError, match="cannot create run dir"):
-        run.train(config.load(ARGS + [f"run_dir={blocker / 'run'}"]), echo=lambda *_: None)
+        loop.train(config.load(ARGS + [f"run_dir={blocker / 'run'}"]), echo=lambda *_: None)
     monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**9, 10**9 - 1000, 1000))
     with pytest.raises(config.ConfigError, match=r"checkpoints need about .* free on"):
-        run.train(config.load(ARGS + [f"run_dir={tmp_path / 'full'}"]), echo=lambda *_: None)
+        loop.train(config.load(ARGS + [f"run_dir={tmp_path / 'full'}"]), echo=lambda *_: None)
     assert not (tmp_path / "full").exists()
 
 
@@ -206,7 +207,7 @@ def test_a_failing_checkpoint_write_stops_cleanly_and_keeps_the_previous(tmp_pat
     monkeypatch.setattr(checkpoint.Checkpoints, "save", save)
     messages = []
     run_dir = tmp_path / "run"
-    result = run.train(config.load(ARGS + ["steps=600", f"run_dir={run_dir}"]), echo=messages.append)
+    result = loop.train(config.load(ARGS + ["steps=600", f"run_dir={run_dir}"]), echo=messages.append)
     assert result.stopped and result.steps == 400
     assert checkpoint.steps_on_disk(run_dir) == [200]
     assert any("No space left on device" in m and "kept" in m for m in messages), messages
@@ -225,7 +226,7 @@ def test_nonfinite_env_is_reset_counted_and_kept_out_of_the_replay(tmp_path):
         return carry.replace(seeds=carry.seeds.replace(env_state=carry.seeds.env_state.replace(data=data)))
 
     cfg = config.load(ARGS + ["steps=100", f"run_dir={tmp_path / 'nan'}"])
-    result = run.train(cfg, echo=lambda *_: None, prepare_carry=poison)
+    result = loop.train(cfg, echo=lambda *_: None, prepare_carry=poison)
     records = _records(result.run_dir)
     resets = {r["seed"]: sum(x.get("env/nonfinite_resets") or 0 for x in records if x["seed"] == r["seed"])
               for r in records}
@@ -244,7 +245,8 @@ def test_record_plays_the_latest_checkpoint_of_each_seed(runs, tmp_path):
     pytest.importorskip("rerun")
     import jax
 
-    from gem_mjx import record, train
+    from gem_mjx import train
+    from viz import record
 
     run_dir = tmp_path / "rec"
     shutil.copytree(runs["through"], run_dir)

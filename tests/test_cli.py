@@ -8,7 +8,8 @@ import pytest
 import yaml
 
 import envs
-from gem_mjx import bench, cli
+from gem_mjx import cli
+from gem_mjx.host import bench
 
 
 def run_cli(capsys, *argv):

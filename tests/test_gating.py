@@ -4,7 +4,7 @@ import numpy as np
 import jax.numpy as jnp
 import pytest
 
-from gem_mjx import gating
+from gem_mjx import gating, losses
 
 
 def reference_gate(q_samples, q_planner, lam):
@@ -46,12 +46,29 @@ def test_equal_values_pass_and_better_planner_actions_pass():
         gating.gate(q, jnp.zeros(3), 0.0)
 
 
-def test_failing_targets_do_not_dilute_the_mean():
-    loss = jnp.array([1.0, 2.0, 3.0, 4.0])
-    passed = jnp.array([True, False, True, False])
-    assert float(gating.gated_mean(loss, passed)) == pytest.approx(2.0)
-    mask = jnp.array([1.0, 1.0, 0.0, 1.0])
-    assert float(gating.gated_mean(loss, passed, mask)) == pytest.approx(1.0)
-    assert float(gating.gated_mean(loss, jnp.zeros(4, bool))) == 0.0
-    assert float(gating.gate_rate(passed)) == pytest.approx(0.5)
-    assert float(gating.gate_rate(passed, mask)) == pytest.approx(1 / 3)
+def test_failing_targets_do_not_dilute_the_distillation_mean():
+    # The masking the distillation losses use: per step, the mean over the targets that are
+    # valid (inside the episode and a real plan) and passed; a step where none did adds 0.
+    rng = np.random.default_rng(1)
+    per_step = rng.normal(size=(3, 6))
+    passed = rng.uniform(size=(3, 6)) < 0.5
+    targets = (rng.uniform(size=(3, 6)) < 0.7).astype(np.float64)
+    passed[2] = False
+    got = float(losses.rho_mean(jnp.asarray(per_step, jnp.float32), jnp.asarray(passed * targets, jnp.float32), 0.5))
+    w = passed * targets
+    want = np.mean([0.5**t * ((per_step[t] * w[t]).sum() / w[t].sum() if w[t].sum() else 0.0) for t in range(3)])
+    assert got == pytest.approx(want, rel=1e-5)
+
+
+def test_gate_rates_weight_the_updates_of_a_log_interval_by_their_targets():
+    # Two updates: 1 of 4 targets passed, then 3 of 3; the interval's rate is 4 / 7, not the
+    # mean of 1/4 and 1. An update with no target (seed-phase rows only) adds nothing, and an
+    # interval without any target has no rate (NaN, logged as null).
+    first = gating.count_metrics("bc", jnp.array([True, False, False, False, True]), jnp.array([1, 1, 1, 1, 0]))
+    second = gating.count_metrics("bc", jnp.array([True, True, True]), jnp.array([1.0, 1.0, 1.0]))
+    empty = gating.count_metrics("bc", jnp.array([True, True]), jnp.zeros(2))
+    assert all(gating.is_count(name) for name in first)
+    sums = {k: first[k] + second[k] + empty[k] for k in first}
+    assert float(gating.rates(sums)["gate/bc_rate"]) == pytest.approx(4 / 7)
+    assert np.isnan(float(gating.rates(empty)["gate/bc_rate"]))
+    assert "gate/reg_rate" not in gating.rates(sums)

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gem_mjx import agent, losses, planner, reanalyze, replay
+from gem_mjx import acting, agent, gating, losses, planner, reanalyze, replay
 from gem_mjx import math as gm
 from gem_mjx.config import PlannerConfig, load
 
@@ -39,9 +39,14 @@ def np_two_hot_inv(logits, cfg):
 
 def np_heads(model, params, z, a, heads, role, qs=None):
     """Q of the given heads of ensemble ``role``, from all heads' logits: float64[2, ...]."""
-    g = model.q_index(role)
-    logits = model.q_logits(params, z, a, qs_params=qs)
-    return np_two_hot_inv(np.asarray(logits)[g * model.cfg.num_q + np.asarray(heads)], model.cfg)
+    logits = model.q(params, z, a, reduce="logits", roles=(role,), target=qs)[0]  # [num_q, ..., bins]
+    return np_two_hot_inv(np.asarray(logits)[np.asarray(heads)], model.cfg)
+
+
+def dist(model, params, z, role):
+    """Pre-squash (mean, log_std) of policy ``role``."""
+    mean, log_std = model.pi(params, z, (role,))
+    return mean[0], log_std[0]
 
 
 # ----------------------------------------------------------------------------- eq:mppi_update
@@ -77,7 +82,7 @@ def test_trajectory_value_bootstraps_with_the_mean_of_both_sampling_policies_q(g
     z0 = model.encode(params, jnp.asarray(RNG.normal(size=(6, OBS)), jnp.float32))
     actions = jnp.asarray(RNG.uniform(-1, 1, size=(cfg.planner.horizon, 6, A)), jnp.float32)
     key = jax.random.PRNGKey(11)
-    blm = agent.branched_latent_model(model, params)
+    blm = acting.branched_latent_model(model, params)
     got = planner.estimate_value(blm, z0, actions, 0.9, key)
 
     # Direct: discounted model rewards, then gamma^H / 2 (Q_s(z_H, a ~ pi_s) + Q_bc(z_H, a ~ pi_bc)),
@@ -87,8 +92,8 @@ def test_trajectory_value_bootstraps_with_the_mean_of_both_sampling_policies_q(g
         ret += 0.9**t * np_two_hot_inv(model.reward_logits(params, z, actions[t]), model.cfg)
         z = model.next(params, z, actions[t])
     key_s, key_bc, key_q = jax.random.split(key, 3)
-    a_s = model.sample_from(*model.policy_dist(params, z, model.policy_index("s")), key_s).action
-    a_bc = model.sample_from(*model.policy_dist(params, z, model.policy_index("bc")), key_bc).action
+    a_s = model.sample(*dist(model, params, z, "s"), key_s).action
+    a_bc = model.sample(*dist(model, params, z, "bc"), key_bc).action
     heads = jax.random.choice(key_q, model.cfg.num_q, (2,), replace=False)
     q_s = np_heads(model, params, z, a_s, heads, "s").mean(0)
     q_bc = np_heads(model, params, z, a_bc, heads, "bc").mean(0)
@@ -100,7 +105,7 @@ def test_plan_acts_with_the_better_branch_and_returns_its_distribution(gem):
     cfg, model, state = gem
     z = model.encode(state.params, jnp.asarray(RNG.normal(size=(8, OBS)), jnp.float32))
     init = jnp.zeros((8, 2, cfg.planner.horizon, A))
-    result = jax.jit(lambda k: agent.plan_latents(state, z, init, k, model, cfg, 0.9))(jax.random.PRNGKey(2))
+    result = jax.jit(lambda k: acting.plan_latents(state, z, init, k, model, cfg, 0.9))(jax.random.PRNGKey(2))
     values = np.asarray(result.branch_values)
     selected = np.asarray(result.selected)
     np.testing.assert_array_equal(selected, values.argmax(1))
@@ -120,15 +125,15 @@ def test_soft_td_targets_match_a_float64_reference(gem):
     reward = jnp.asarray(RNG.normal(size=(2, 4)), jnp.float32)
     terminated = jnp.asarray(RNG.uniform(size=(2, 4)) < 0.3)
     key = jax.random.PRNGKey(4)
-    got = np.asarray(losses.soft_td_targets(model, params, state.target_qs, next_z, reward, terminated, key, cfg,
-                                            0.95))
+    got = np.asarray(losses.td_targets(model, params, state.target_qs, next_z, reward, terminated, key, 0.95,
+                                       agent.kl_weight(cfg, A)))
 
     key_pi, key_q = jax.random.split(key)
     k_s, k_bc = jax.random.split(key_pi, 2)
     heads = jax.random.choice(key_q, model.cfg.num_q, (2,), replace=False)
-    mean_s, log_std_s = (np.asarray(x, np.float64) for x in model.policy_dist(params, next_z, 0))
-    mean_r, log_std_r = (np.asarray(x, np.float64) for x in model.policy_dist(params, next_z, 1))
-    s = model.sample_from(*model.policy_dist(params, next_z, 0), k_s)
+    mean_s, log_std_s = (np.asarray(x, np.float64) for x in dist(model, params, next_z, "s"))
+    mean_r, log_std_r = (np.asarray(x, np.float64) for x in dist(model, params, next_z, "reg"))
+    s = model.sample(*dist(model, params, next_z, "s"), k_s)
     u = np.asarray(s.gaussian_sample, np.float64)
 
     def log_normal(x, m, ls):
@@ -140,7 +145,7 @@ def test_soft_td_targets_match_a_float64_reference(gem):
     not_done = 1.0 - np.asarray(terminated, np.float64)
     # lambda per action dimension, in reward units: kl_coef / A on the summed log-ratio.
     want_s = np.asarray(reward) + 0.95 * not_done * (q_s - cfg.agent.kl_coef / A * log_ratio)
-    a_bc = model.sample_from(*model.policy_dist(params, next_z, 2), k_bc).action
+    a_bc = model.sample(*dist(model, params, next_z, "bc"), k_bc).action
     q_bc = np_heads(model, params, next_z, a_bc, heads, "bc", qs=state.target_qs).min(0)
     want_bc = np.asarray(reward) + 0.95 * not_done * q_bc
     np.testing.assert_allclose(got[0], want_s, rtol=1e-4, atol=1e-4)
@@ -156,8 +161,7 @@ def test_gate_of_the_update_matches_a_float64_reference(gem, role, large):
     params = state.params
     z = model.encode(params, jnp.asarray(RNG.normal(size=(2, 16, OBS)), jnp.float32))
     planner_action = jnp.asarray(RNG.uniform(-1, 1, size=(2, 16, A)), jnp.float32)
-    index = model.policy_index("bc" if role == "bc" else "reg")
-    mean, log_std = model.policy_dist(params, z, index)
+    mean, log_std = dist(model, params, z, "bc" if role == "bc" else "reg")
     key, num = jax.random.PRNGKey(9), 6
 
     key_sample, key_q = jax.random.split(key)
@@ -173,7 +177,8 @@ def test_gate_of_the_update_matches_a_float64_reference(gem, role, large):
         lhs = np.mean(np.exp(q_i / lam), axis=0)
         rhs = np.exp(q_p / lam)
     want = lhs <= rhs
-    got = np.asarray(losses._gate_passes(model, params, z, planner_action, mean, log_std, num, role, float(lam), key))
+    got = np.asarray(gating.passes(model, params, z, planner_action, mean, log_std, role, gating.Gate(num, float(lam)),
+                                   key))
     margin = np.abs(np.log(lhs) - np.log(rhs))
     decided = margin > 1e-3 * max(1.0, float(np.abs(q_p).max() / lam))  # float32 vs float64: leave ties out
     assert decided.mean() > 0.9
@@ -256,8 +261,7 @@ def test_ungated_distillation_losses_match_the_closed_form_kls(gem):
         planned=jnp.asarray(RNG.uniform(size=(H, B)) < 0.8).at[:, 0].set(True),  # seed-phase rows: not plans
         env=jnp.zeros(B, jnp.int32), start=jnp.zeros(B, jnp.int32))
     scales = {"scale": jnp.float32(1.0), "kl_scale": jnp.float32(1.0)}
-    _, (_, metrics) = losses.sampling_policy_losses(model, params, zs, batch, scales, jax.random.PRNGKey(0),
-                                                    cfg_no_gate)
+    _, (_, metrics) = agent.policy_losses(model, params, zs, batch, scales, jax.random.PRNGKey(0), cfg_no_gate)
 
     def kl(mp, lsp, mq, lsq):  # KL(N_p || N_q), float64, mean over the action
         return (lsq - lsp + (np.exp(2 * lsp) + (mp - mq) ** 2) / (2 * np.exp(2 * lsq)) - 0.5).mean(-1)
@@ -267,7 +271,7 @@ def test_ungated_distillation_losses_match_the_closed_form_kls(gem):
     w = np.asarray(mask, np.float64) * np.asarray(batch.planned, np.float64)
     rho = cfg.optim.rho ** np.arange(H)
     for role, key, forward in (("reg", "loss/pi_reg", True), ("bc", "loss/pi_bc", False)):
-        mean, log_std = (np.asarray(x, np.float64)[:H] for x in model.policy_dist(params, zs, model.policy_index(role)))
+        mean, log_std = (np.asarray(x, np.float64)[:H] for x in dist(model, params, zs, role))
         d = kl(p_mu, p_ls, mean, log_std) if forward else kl(mean, log_std, p_mu, p_ls)
         want = np.mean(rho * (d * w).sum(1) / w.sum(1))
         assert float(metrics[key]) == pytest.approx(want, rel=1e-4), role
@@ -294,7 +298,7 @@ def test_reanalyze_replans_the_slice_and_writes_it_back_where_the_episode_contin
 
     z = model.encode(state.params, batch.obs[:H, :3].reshape(H * 3, OBS))
     cold = jnp.zeros((H * 3, 1, H, A))
-    direct = agent.plan_latents(state, z, cold, jax.random.PRNGKey(2), model, cfg, 0.9)
+    direct = acting.plan_latents(state, z, cold, jax.random.PRNGKey(2), model, cfg, 0.9)
     want_mean = np.asarray(direct.mean[:, 0]).reshape(H, 3, A)
     written = np.zeros((n, rows), int)
     targets = [(t, b, int(batch.env[b]), (int(batch.start[b]) + t + 1) % rows) for t in range(H) for b in range(3)]

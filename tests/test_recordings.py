@@ -13,8 +13,9 @@ import pytest
 rr = pytest.importorskip("rerun")  # the viz extra (the test extra installs it)
 
 import envs  # noqa: E402
-from gem_mjx import cli, config, record, rollout as rollout_lib, run  # noqa: E402
-from viz import rerun_log  # noqa: E402
+from gem_mjx import cli, config  # noqa: E402
+from gem_mjx.host import loop, run_dir as run_dir_lib  # noqa: E402
+from viz import record, rerun_log, rollout as rollout_lib  # noqa: E402
 
 
 def read_rrd(path) -> dict[str, list]:
@@ -48,7 +49,7 @@ def humanoid_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("record")
     cfg = config.load(["algo=gem", "preset=tiny", "task=humanoid-walk", "episode_length=40", "seeds=2", "seed=3",
                        f"run_dir={root / 'run'}"])
-    run_dir = run.prepare_run_dir(cfg)
+    run_dir = run_dir_lib.prepare_run_dir(cfg)
     records = [{"step": s, "seed": seed, "wall_s": 1.0, "loss/value": 1.0 / s + seed, "eval/return": s / 10 + seed,
                 "gate/bc_rate": 0.5 - s / 1e4, "gate/reg_rate": None if s == 100 else 0.3, "plan/selected_bc_frac": 0.25}
                for s in (100, 200, 300) for seed in (3, 4)]
@@ -167,7 +168,7 @@ def test_training_with_record_writes_a_recording_at_each_evaluation(tmp_path):
     cfg = config.load(["algo=gem", "preset=tiny", "task=cartpole-balance", "episode_length=50", "steps=100",
                        "seed_steps=50", "log_every=50", "eval_every=50", "record=true", f"run_dir={tmp_path / 'run'}"])
     messages = []
-    result = run.train(cfg, echo=messages.append)
+    result = loop.train(cfg, echo=messages.append)
     recordings = sorted((result.run_dir / "recordings").glob("*.rrd"))
     assert [p.name for p in recordings] == ["eval_step000000050.rrd", "eval_step000000100.rrd"]
     entities = read_rrd(recordings[-1])

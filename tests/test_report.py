@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import yaml
 
-from gem_mjx import cli, report
+from gem_mjx import cli
 from gem_mjx.config import ConfigError
+from gem_mjx.host import report
 
 
 def _write_run(path, algo, task, finals, steps=(1000, 2000, 3000), gates=False, frozen=()):

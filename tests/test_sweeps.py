@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gem_mjx import config, run, train
+from gem_mjx import config, train
+from gem_mjx.host import loop, resources
 
 HELPER = Path(__file__).parent / "helpers" / "sweep_run.py"
 SWEEP = ["seeds=4", "seed=5"]
@@ -138,14 +139,14 @@ def test_a_sweep_that_cannot_fit_is_refused_before_anything_is_written(tmp_path)
     cfg = config.load(["preset=tiny", "capacity=1e11", "seeds=8", f"run_dir={tmp_path / 'huge'}"])
     with pytest.raises(config.ConfigError, match=r"8 seed\(s\) need about .* GiB per device but .* free on cpu;"
                                                  r" choose .*, or lower replay.capacity \(replay is .* per seed\)"):
-        run.train(cfg, echo=lambda *_: None)
+        loop.train(cfg, echo=lambda *_: None)
     assert not (tmp_path / "huge").exists()
 
 
 def test_memory_estimate_counts_the_whole_carry():
     cfg = config.load(["preset=tiny", "seeds=2"])
     trainer = train.make_train(cfg, train.make_env(cfg))
-    parts = run.estimate_memory(trainer)
+    parts = resources.estimate_memory(trainer)
     carry = trainer.init(0)
     import jax
     nbytes = lambda tree: sum(x.nbytes for x in jax.tree.leaves(tree)) // 2  # noqa: E731

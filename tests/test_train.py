@@ -24,7 +24,9 @@ import numpy as np
 import pytest
 
 import envs
-from gem_mjx import config, run
+from gem_mjx import config
+from gem_mjx.host import loop as run
+from gem_mjx.host import resources
 
 TRAIN_ARGS = [
     "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=4000",
@@ -139,16 +141,16 @@ def test_run_dir_holds_resolved_config_and_metrics(trained):
 # 1000 random steps and the 1000 pretraining updates. Compiled for other instruction sets, as
 # on another x86-64 CPU (XLA_FLAGS=--xla_cpu_max_isa=AVX2 and =SSE4_2), the same run moved
 # them by at most 2.8% (the data file's "tolerance_check"); the policy's spread moved more and
-# is left out of the file.
+# is left out of the file. Re-record with tests/helpers/record_tdmpc2_reference.py.
 REFERENCE_RTOL = 0.1
 
 
 def test_tdmpc2_first_log_point_matches_the_recorded_run(trained):
     # tests/data/tdmpc2_reference_metrics.json: this very run (TRAIN_ARGS), first log point
     # (seed phase + pretraining) of every seed, re-recorded on purpose when TD-MPC2's path
-    # changes (last: target Qs without dropout, commit message says so). A regression guard,
-    # not a learning check: it catches a change of loss, scale or coefficient in TD-MPC2's
-    # update, which moves these means by far more than the tolerance.
+    # changes (last: the world model's named, stacked parameters; the commit says so). A
+    # regression guard, not a learning check: it catches a change of loss, scale or
+    # coefficient in TD-MPC2's update, which moves these means by far more than the tolerance.
     reference = json.loads((Path(__file__).parent / "data" / "tdmpc2_reference_metrics.json").read_text())
     assert reference["args"] == TRAIN_ARGS
     got = {(r["step"], r["seed"]): r for r in _records(trained)}
@@ -163,7 +165,7 @@ def test_tdmpc2_first_log_point_matches_the_recorded_run(trained):
 
 
 def test_chunk_is_compiled_once_across_calls(trained):
-    chunks = trained.steps // trained.trainer.steps_per_chunk
+    chunks = trained.steps // trained.trainer.schedule.steps_per_chunk
     assert chunks >= 4
     assert sum("chunk" in name for name in LOWERED_DURING_TRAINING) == 1, LOWERED_DURING_TRAINING
 
@@ -207,7 +209,7 @@ def test_replay_that_cannot_fit_is_refused_with_its_size(tmp_path):
 
 
 def test_memory_figures_use_the_unit_they_fill():
-    assert [run.format_bytes(n) for n in (3 * 2**30, 5.5 * 2**20, 2048, 12)] == ["3.00 GiB", "5.50 MiB", "2.00 KiB",
+    assert [resources.format_bytes(n) for n in (3 * 2**30, 5.5 * 2**20, 2048, 12)] == ["3.00 GiB", "5.50 MiB", "2.00 KiB",
                                                                                 "12 B"]
 
 

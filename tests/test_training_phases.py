@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import envs
-from gem_mjx import agent, losses, planner, replay, train
+from gem_mjx import acting, agent, losses, planner, replay, schedule
 from gem_mjx.config import load
 from gem_mjx.planner import LatentModel
 
@@ -92,10 +92,10 @@ def test_gem_trajectory_value_masks_with_the_termination_head(gem_term):
     # Centre the head's logits at the second latent so that some rollouts terminate and some do not.
     head = params["termination_head"]
     logit = model.termination_logit(params, model.next(params, model.next(params, z0, actions[0]), actions[1]))
-    head = {**head, "Dense_0": {**head["Dense_0"], "bias": head["Dense_0"]["bias"] - jnp.median(logit)}}
+    head = {**head, "out": {**head["out"], "bias": head["out"]["bias"] - jnp.median(logit)}}
     params = {**params, "termination_head": head}
     key = jax.random.PRNGKey(5)
-    blm = agent.branched_latent_model(model, params)
+    blm = acting.branched_latent_model(model, params)
     got = np.asarray(planner.estimate_value(blm, z0, actions, 0.9, key))
     untouched = dataclasses.replace(blm, terminated=None)
     z, ret, alive = z0, np.zeros(32), np.ones(32)
@@ -134,9 +134,9 @@ def test_termination_head_is_on_for_tasks_that_can_end_early():
 
 
 def test_seed_phase_is_ten_thousand_steps_on_humanoidbench():
-    assert train.default_seed_steps(envs.make("h1hand-stand")) == 10_000
-    assert train.default_seed_steps(envs.make("h1-walk")) == 10_000
-    assert train.default_seed_steps(envs.make("cartpole-swingup")) == 2500  # max(1000, 5 * 500)
+    assert schedule.default_seed_steps(envs.make("h1hand-stand")) == 10_000
+    assert schedule.default_seed_steps(envs.make("h1-walk")) == 10_000
+    assert schedule.default_seed_steps(envs.make("cartpole-swingup")) == 2500  # max(1000, 5 * 500)
 
 
 # ----------------------------------------------------------------------------- the update
@@ -145,20 +145,20 @@ def test_seed_phase_is_ten_thousand_steps_on_humanoidbench():
 def test_each_policy_is_clipped_on_its_own():
     grads = {
         "encoder": {"w": jnp.full((4,), 3.0)},
-        "pi_heads": {"a": jnp.asarray(RNG.normal(size=(3, 5, 2)), jnp.float32),
+        "policies": {"a": jnp.asarray(RNG.normal(size=(3, 5, 2)), jnp.float32),
                      "b": jnp.asarray(RNG.normal(size=(3, 7)), jnp.float32)},
     }
-    grads["pi_heads"] = jax.tree.map(lambda g: g * jnp.array([0.5, 100.0, 1e6]).reshape((3,) + (1,) * (g.ndim - 1)),
-                                     grads["pi_heads"])
+    grads["policies"] = jax.tree.map(lambda g: g * jnp.array([0.5, 100.0, 1e6]).reshape((3,) + (1,) * (g.ndim - 1)),
+                                     grads["policies"])
     clipped, wm_norm, norms = agent.clip_by_part(grads, 20.0)
-    rows = [np.sqrt(sum(np.sum(np.asarray(g[p], np.float64) ** 2) for g in grads["pi_heads"].values()))
+    rows = [np.sqrt(sum(np.sum(np.asarray(g[p], np.float64) ** 2) for g in grads["policies"].values()))
             for p in range(3)]
     np.testing.assert_allclose(np.asarray(norms), rows, rtol=1e-5)
     assert rows[0] < 20 < rows[1] < rows[2]
-    for name, g in grads["pi_heads"].items():
-        np.testing.assert_allclose(np.asarray(clipped["pi_heads"][name][0]), np.asarray(g[0]), rtol=1e-6)  # untouched
+    for name, g in grads["policies"].items():
+        np.testing.assert_allclose(np.asarray(clipped["policies"][name][0]), np.asarray(g[0]), rtol=1e-6)  # untouched
         for p in (1, 2):
-            np.testing.assert_allclose(np.asarray(clipped["pi_heads"][name][p]), np.asarray(g[p]) * 20.0 / rows[p],
+            np.testing.assert_allclose(np.asarray(clipped["policies"][name][p]), np.asarray(g[p]) * 20.0 / rows[p],
                                        rtol=1e-4)
     assert float(wm_norm) == pytest.approx(6.0)
     np.testing.assert_allclose(np.asarray(clipped["encoder"]["w"]), 3.0)
@@ -177,12 +177,12 @@ def test_pretraining_updates_leave_the_policies_and_their_optimizer_alone(gem_te
     post, _ = _update(state, batch, model, cfg, train_policies=True)
     same = lambda a, b: all(np.array_equal(np.asarray(x), np.asarray(y))  # noqa: E731
                             for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
-    assert same(pre.params["pi_heads"], state.params["pi_heads"])
+    assert same(pre.params["policies"], state.params["policies"])
     assert same(pre.opt_state.inner_states["pi"], state.opt_state.inner_states["pi"])
     assert float(pre.scale) == 4.0 and float(pre.kl_scale) == 1.0
     for part in ("encoder", "dynamics", "reward_head", "qs", "termination_head"):
         assert not same(pre.params[part], state.params[part]), part
-    assert not same(post.params["pi_heads"], state.params["pi_heads"])  # a real update moves them
+    assert not same(post.params["policies"], state.params["policies"])  # a real update moves them
     assert float(post.scale) != 4.0
     assert all(np.isfinite(float(v)) for v in jax.tree.leaves(metrics))
 
@@ -203,24 +203,24 @@ def test_target_qs_run_without_dropout(gem_term):
     model = dataclasses.replace(model, cfg=cfg.model)
     batch = random_batch(cfg)
     key = jax.random.PRNGKey(8)
-    _, (_, metrics) = losses.world_model_loss(model, state.params, state.target_qs, batch, key, cfg, 0.95)
+    _, (_, metrics) = agent.world_model_loss(model, state.params, state, batch, key, cfg, 0.95)
     key_td, _ = jax.random.split(key)
     next_z = model.encode(state.params, batch.obs[1:])
-    want = losses.soft_td_targets(model, state.params, state.target_qs, next_z, batch.reward, batch.terminated, key_td,
-                                  cfg, 0.95)
+    weight = agent.kl_weight(cfg, A)
+    want = losses.td_targets(model, state.params, state.target_qs, next_z, batch.reward, batch.terminated, key_td,
+                             0.95, weight)
     for g, name in enumerate(("value/td_target", "value/td_target_bc")):
         assert float(metrics[name]) == pytest.approx(float(losses.masked_mean(want[g], batch.mask)), rel=1e-6)
     # and the reference is deterministic: the same heads at the same actions, no dropout noise
-    again = losses.soft_td_targets(model, state.params, state.target_qs, next_z, batch.reward, batch.terminated,
-                                   key_td, cfg, 0.95)
+    again = losses.td_targets(model, state.params, state.target_qs, next_z, batch.reward, batch.terminated,
+                              key_td, 0.95, weight)
     np.testing.assert_array_equal(np.asarray(want), np.asarray(again))
 
 
 def test_two_q_ensembles_share_tdmpc2s_value_weight(gem_term):
     cfg, model, state = gem_term
     batch = random_batch(cfg)
-    total, (_, m) = losses.world_model_loss(model, state.params, state.target_qs, batch, jax.random.PRNGKey(1), cfg,
-                                            0.95)
+    total, (_, m) = agent.world_model_loss(model, state.params, state, batch, jax.random.PRNGKey(1), cfg, 0.95)
     o = cfg.optim
     want = (o.consistency_coef * m["loss/consistency"] + o.reward_coef * m["loss/reward"]
             + o.value_coef * 0.5 * (m["loss/value"] + m["loss/value_bc"]) + o.termination_coef * m["loss/termination"])

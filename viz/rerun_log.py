@@ -20,7 +20,6 @@ training. The reach goal is a mocap body, so it moves in the tree like any other
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -146,7 +145,7 @@ def _scalars(rec, path, steps, times, values):
 
 
 def log_rollout(rec, rollout, mj_model, first_action_means: bool = True) -> None:
-    """Every episode of ``rollout`` (a :class:`gem_mjx.rollout.Rollout`) into ``rec``."""
+    """Every episode of ``rollout`` (a :class:`viz.rollout.Rollout`) into ``rec``."""
     rr = _rr()
     translation, rotation = relative_poses(mj_model, rollout.xpos, rollout.xquat)  # [T+1, E, nbody, ...]
     branches = rollout.branch_values.shape[-1]
@@ -178,7 +177,8 @@ def log_rollout(rec, rollout, mj_model, first_action_means: bool = True) -> None
 
 
 def training_series(records: list[dict]) -> dict[tuple[int, str], tuple[np.ndarray, np.ndarray]]:
-    """``{(seed, metric): (env steps, values)}`` from ``metrics.jsonl`` records (nulls dropped)."""
+    """``{(seed, metric): (env steps, values)}`` from ``metrics.jsonl`` records (as
+    :func:`gem_mjx.host.run_dir.read_metrics` reads them; nulls dropped)."""
     series: dict[tuple[int, str], tuple[list, list]] = {}
     for r in records:
         for key, value in r.items():
@@ -196,19 +196,6 @@ def log_training(rec, records: list[dict]) -> None:
     for (seed, key), (steps, values) in sorted(training_series(records).items()):
         rec.send_columns(f"train/seed_{seed}/{key}", indexes=[rr.TimeColumn("env_step", sequence=steps)],
                          columns=rr.Scalars.columns(scalars=values))
-
-
-def read_metrics(run_dir: str | Path) -> list[dict]:
-    path = Path(run_dir) / "metrics.jsonl"
-    if not path.exists():
-        return []
-    records = []
-    for line in path.read_text().splitlines():
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:  # a truncated last line of an interrupted run
-            continue
-    return records
 
 
 def write_recording(path: str | Path, rollout=None, mj_model=None, training: list[dict] | None = None,

@@ -1,4 +1,4 @@
-"""Train small seed sweeps on CPU with `gem_mjx.run.train`; print one JSON line per run.
+"""Train small seed sweeps on CPU with `gem_mjx.host.loop.train`; print one JSON line per run.
 
 Run as a subprocess by tests/test_sweeps.py, so that a process can see two (forced) host
 devices and two processes compile at once:
@@ -24,7 +24,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 import numpy as np  # noqa: E402
 
-from gem_mjx import config, run  # noqa: E402
+from gem_mjx import config  # noqa: E402
+from gem_mjx.host import loop  # noqa: E402
 
 ARGS = ["algo=tdmpc2", "preset=tiny", "task=cartpole-balance", "num_envs=2", "seed_steps=100", "steps=200",
         "log_every=50", "eval_every=100", "eval_episodes=2", "capacity=1000", "progress=false"]
@@ -46,8 +47,8 @@ def main(out: str, runs: list[dict]) -> None:
         run_dir = Path(out) / spec["name"]
         cfg = config.load(ARGS + spec["args"] + [f"run_dir={run_dir}"])
         messages = []
-        result = run.train(cfg, echo=messages.append,
-                           prepare_carry=poison(spec["poison"]) if "poison" in spec else None)
+        result = loop.train(cfg, echo=messages.append,
+                            prepare_carry=poison(spec["poison"]) if "poison" in spec else None)
         params = [np.concatenate([np.asarray(x[i], np.float64).ravel()
                                   for x in jax.tree.leaves(result.carry.seeds.agent.params)])
                   for i in range(cfg.train.seeds)]

@@ -32,7 +32,7 @@ def main(algo: str, extra: list[str]) -> None:
     carry = trainer.init(cfg.train.seed)
     initial_policies = _policy_leaves(carry)
     chunks, after_pretraining = [], {}
-    for i in range(cfg.train.steps // trainer.steps_per_chunk):
+    for i in range(cfg.train.steps // trainer.schedule.steps_per_chunk):
         carry, summary = trainer.chunk(carry)
         chunks.append({k: np.asarray(v).tolist() for k, v in summary.items()})
         if i == 0:  # the seed phase and its pretraining updates
@@ -52,14 +52,14 @@ def main(algo: str, extra: list[str]) -> None:
         "plan_mean_shape": list(carry.seeds.plan_mean.shape),
         "params_finite": bool(all(np.isfinite(np.asarray(x)).all() for x in leaves)),
         "after_pretraining": after_pretraining,
-        "seed_steps": trainer.seed_steps,
-        "pretrain_updates": trainer.pretrain_updates,
+        "seed_steps": trainer.schedule.seed_steps,
+        "pretrain_updates": trainer.schedule.pretrain_updates,
     }))
 
 
 def _policy_leaves(carry):
     params = carry.seeds.agent.params
-    return [np.asarray(x) for part in ("pi_head", "pi_heads") if part in params for x in jax.tree.leaves(params[part])]
+    return [np.asarray(x) for x in jax.tree.leaves(params["policies"])]
 
 
 if __name__ == "__main__":

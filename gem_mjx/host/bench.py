@@ -1,7 +1,11 @@
-"""Steady-state throughput measurements (``gem-mjx bench ...``).
+"""Steady-state throughput measurements (``gem-mjx bench env|train|hardware``).
 
-Every figure is taken after compilation and one warm-up call, with ``block_until_ready``,
-over a jitted ``lax.scan`` of ``steps`` agent steps (random actions, auto-reset on).
+``bench env``: the environments alone; ``bench train``: the compiled training chunk, and with
+``stages`` its planning, physics and update stages alone with their FLOPs; ``bench
+hardware``: matmul rates and kernel launch cost of the device. Every figure is taken after
+compilation and one warm-up call, with ``block_until_ready``, over a jitted ``lax.scan`` of
+``steps`` agent steps (random actions, auto-reset on). Peak memory comes from
+:mod:`gem_mjx.host.resources`.
 """
 
 from __future__ import annotations
@@ -192,15 +196,16 @@ def bench_train(cfg, chunks: int = 3, stages: bool = False, compile_only: bool =
     each alone (:func:`bench_stages`). ``compile_only=True`` returns the chunk's compile
     seconds once compiled (to fill a persistent compilation cache ahead of timed runs).
     """
-    from gem_mjx.run import peak_memory
     from gem_mjx.config import validate
+    from gem_mjx.host.resources import peak_memory
+    from gem_mjx.schedule import make_schedule
     from gem_mjx.train import make_env, make_train
 
     if chunks <= 0:
         raise ConfigError(f"chunks must be a positive integer, got {chunks}")
     validate(cfg)
     env = make_env(cfg)
-    steps_per_chunk = max(1, cfg.logging.log_every // cfg.env.num_envs) * cfg.env.num_envs
+    steps_per_chunk = make_schedule(cfg, env).steps_per_chunk
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed_steps=steps_per_chunk))
     trainer = make_train(cfg, env)
     carry = trainer.init(cfg.train.seed)
@@ -220,13 +225,13 @@ def bench_train(cfg, chunks: int = 3, stages: bool = False, compile_only: bool =
         times.append(time.perf_counter() - start)
     chunk_s = statistics.median(times)
     peak_gib = peak_memory(trainer)["peak_memory_bytes"] / 2**30
-    stage_times = bench_stages(trainer, carry, 1000.0 * chunk_s / trainer.scan_steps) if stages else None
+    stage_times = bench_stages(trainer, carry, 1000.0 * chunk_s / trainer.schedule.scan_steps) if stages else None
     return TrainBenchResult(
         algo=cfg.train.algo, task=cfg.env.task, num_envs=cfg.env.num_envs, seeds=cfg.train.seeds,
         devices=trainer.mesh.devices.size,
         model_size=cfg.model.size, utd=cfg.train.utd, device=device_name(), compile_s=compile_s,
-        chunk_s=chunk_s, steps_per_chunk=trainer.steps_per_chunk,
-        updates_per_chunk=trainer.updates_per_step * trainer.scan_steps,
+        chunk_s=chunk_s, steps_per_chunk=trainer.schedule.steps_per_chunk,
+        updates_per_chunk=trainer.schedule.updates_per_step * trainer.schedule.scan_steps,
         peak_memory_gib=peak_gib, stages=stage_times,
     )
 
@@ -344,7 +349,7 @@ def bench_stages(trainer, carry, scan_step_ms: float, repeats: int = 5, calls: i
     one = lambda agent, replay, key: stages["update"](agent, replay, 1, key)[0]  # noqa: E731
     vmapped = jax.jit(jax.vmap(one)).lower(seeds.agent, seeds.replay, keys).compile()
     return StageTimes(plan_ms=timed["plan"], physics_ms=timed["physics"], update_ms=timed["update"],
-                      scan_step_ms=scan_step_ms, updates_per_step=trainer.updates_per_step,
+                      scan_step_ms=scan_step_ms, updates_per_step=trainer.schedule.updates_per_step,
                       plan_gflop=plan_gflop, update_gflop=update_gflop, update_kernels=count_kernels(vmapped))
 
 

@@ -16,14 +16,15 @@ or for ``h1hand-<task>`` by ``<task>`` with ``-`` as ``_`` (HumanoidBench's name
 
 Writes ``report.md``, ``learning_curves.png`` (IQM of evaluation returns over env steps with
 a 95% CI band, one line per run dir, one panel per task) and, when any run logged gate
-rates (GEM variants), ``gate_rates.png``.
+rates (GEM variants), ``gate_rates.png``. This module owns the statistics and the tables;
+the figures are drawn by :mod:`viz.plots` (imported when ``report`` runs: only ``viz/``
+imports matplotlib). Run dirs are read through :func:`gem_mjx.host.run_dir.read_metrics`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,7 @@ import yaml
 from scipy import stats
 
 from gem_mjx.config import ConfigError
+from gem_mjx.host.run_dir import read_metrics
 
 CONFIDENCE = 0.95
 RESAMPLES = 2000
@@ -67,6 +69,7 @@ class Run:
 
 
 def load_run(path: str | Path) -> Run:
+    """The evaluation returns, gate rates and frozen seeds of one run dir."""
     path = Path(path)
     metrics, config = path / "metrics.jsonl", path / "config.yaml"
     if not path.is_dir():
@@ -75,13 +78,7 @@ def load_run(path: str | Path) -> Run:
         raise ConfigError(f"{path} is not a run dir: it needs metrics.jsonl and config.yaml (written by gem-mjx train)")
     cfg = yaml.safe_load(config.read_text()) or {}
     algo, task = cfg.get("train", {}).get("algo", "?"), cfg.get("env", {}).get("task", "?")
-    records = []
-    for number, line in enumerate(metrics.read_text().splitlines(), 1):
-        if line.strip():
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
-                raise ConfigError(f"{metrics}:{number} is not valid JSON (truncated write?)") from None
+    records = read_metrics(path, strict=True)
     seeds = sorted({r["seed"] for r in records})
     index = {s: i for i, s in enumerate(seeds)}
 
@@ -249,70 +246,6 @@ def markdown_table(rows: list[Row], published: list[str] = ()) -> str:
     return "\n".join(lines)
 
 
-def _panels(tasks: list[str]):
-    import matplotlib
-
-    matplotlib.use("Agg")  # headless: files only
-    import matplotlib.pyplot as plt
-
-    cols = min(3, len(tasks))
-    rows = math.ceil(len(tasks) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
-    for ax in axes.flat[len(tasks):]:
-        ax.set_visible(False)
-    return plt, fig, dict(zip(tasks, axes.flat))
-
-
-def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | None = None) -> Path:
-    tasks = sorted({r.task for r in runs})
-    plt, fig, axes = _panels(tasks)
-    for run in runs:
-        point, low, high = curve(run.eval_returns)
-        ax = axes[run.task]
-        line, = ax.plot(run.eval_steps, point, label=f"{run.algo} ({run.path.name})")
-        ax.fill_between(run.eval_steps, low, high, color=line.get_color(), alpha=0.25)
-    for method, curves in (reference or {}).items():
-        for task, ax in axes.items():
-            key = reference_key(task, curves)
-            if key is not None:
-                # The part that the runs span and the next published point (curves go to 1M steps).
-                last = max(int(r.eval_steps[-1]) for r in runs if r.task == task)
-                steps, values = curves[key]
-                keep = steps <= steps[min(np.searchsorted(steps, last), steps.size - 1)]
-                ax.plot(steps[keep], values[keep], "o--", markersize=3, linewidth=1, label=f"published {method}")
-    for task, ax in axes.items():
-        ax.set(title=task, xlabel="env steps", ylabel="eval return (IQM, 95% CI)")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def plot_gate_rates(runs: list[Run], path: Path) -> Path | None:
-    gated = [r for r in runs if r.gate_rates]
-    if not gated:
-        return None
-    plt, fig, axes = _panels(sorted({r.task for r in gated}))
-    for run in gated:
-        ax = axes[run.task]
-        color = None
-        for role, style in (("bc", "-"), ("reg", "--")):
-            if role in run.gate_rates:
-                steps, rates = run.gate_rates[role]
-                point, low, high = curve(rates)
-                line, = ax.plot(steps, point, style, color=color, label=f"{role} gate, {run.path.name}")
-                color = line.get_color()
-                ax.fill_between(steps, low, high, color=color, alpha=0.2)
-    for task, ax in axes.items():
-        ax.set(title=task, xlabel="env steps", ylabel="gate pass rate (IQM over seeds)", ylim=(0, 1))
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("reach",), echo=print,
            reference: str | Path | None = None, at: int | None = None) -> dict:
     """Write the report of ``run_dirs`` into ``out``; return its parts."""
@@ -331,8 +264,10 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     methods = [m for m in curves_ref if any(m in r.published for r in per_task)]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    curves = plot_learning_curves(runs, out / "learning_curves.png", curves_ref)
-    gates = plot_gate_rates(runs, out / "gate_rates.png")
+    from viz import plots  # matplotlib: only viz imports it
+
+    curves = plots.plot_learning_curves(runs, out / "learning_curves.png", curves_ref)
+    gates = plots.plot_gate_rates(runs, out / "gate_rates.png")
     excluded = ", ".join(exclude) if exclude else "none"
     text = [
         "# Results", "",

@@ -1,4 +1,4 @@
-"""Evaluation episodes recorded as arrays, on device, for recordings (``viz/``).
+"""Evaluation episodes recorded as arrays, on device, for recordings (:mod:`viz.record`).
 
 ``make_recorder(trainer, episodes)`` returns a jitted ``record(seed_carry, key)`` that plays
 ``episodes`` evaluation episodes of one seed's agent (planning in eval mode, no auto-reset:
@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gem_mjx import agent as agent_lib
+from gem_mjx import evaluation
 
 FORMAT = "gem-mjx rollout v1"
 
@@ -62,41 +62,19 @@ class Rollout:
 
 
 def make_recorder(trainer, episodes: int):
-    """A jitted ``record(seed_carry, key) -> dict of arrays`` for one seed (unbatched carry)."""
+    """A jitted ``record(seed_carry, key) -> dict of arrays`` for one seed (unbatched carry):
+    the evaluation episodes of :func:`gem_mjx.evaluation.unroll`, with each step's body poses
+    and what the planner chose."""
     env, cfg, model = trainer.env, trainer.cfg, trainer.model
-    branches = agent_lib.num_branches(cfg)
-    horizon, action_dim = cfg.planner.horizon, env.action_size
-    reset, step = jax.vmap(env.reset), jax.vmap(env.step)
 
-    def frame(state):
-        return state.data.xpos, state.data.xquat
+    def observe(state, stepped, plan):
+        return {"frame": (state.data.xpos, state.data.xquat), "terms": stepped.metrics, "selected": plan.selected,
+                "branch_values": plan.branch_values, "first_action_means": plan.branch_means[:, :, 0]}
 
     def record(seed_carry, key):
-        key_reset, key_run = jax.random.split(key)
-        state = reset(jax.random.split(key_reset, episodes))
-
-        def body(carry, inputs):
-            state, prev_means, alive = carry
-            key, t = inputs
-            plan = agent_lib.act(seed_carry.agent, state.obs, prev_means, jnp.full((episodes,), t == 0), key, model,
-                                 cfg, trainer.discount, eval_mode=True)
-            stepped = step(state, plan.action)
-            # A finished env keeps its last state (no auto-reset): its frames repeat, masked.
-            keep = lambda new, old: jax.tree.map(  # noqa: E731
-                lambda n, o: jnp.where(alive.reshape((-1,) + (1,) * (n.ndim - 1)), n, o), new, old)
-            state = keep(stepped, state)
-            out = {"frame": frame(state), "alive": alive, "reward": jnp.where(alive, stepped.reward, 0.0),
-                   "terms": stepped.metrics, "selected": plan.selected, "branch_values": plan.branch_values,
-                   "first_action_means": plan.branch_means[:, :, 0]}
-            alive = alive & ~stepped.done
-            return (state, plan.branch_means, alive), out
-
-        init = (state, jnp.zeros((episodes, branches, horizon, action_dim)), jnp.ones((episodes,), bool))
-        ts = jnp.arange(env.episode_length)
-        _, out = jax.lax.scan(body, init, (jax.random.split(key_run, env.episode_length), ts))
-        first = frame(state)
-        out["xpos"] = jnp.concatenate([first[0][None], out["frame"][0]])
-        out["xquat"] = jnp.concatenate([first[1][None], out["frame"][1]])
+        first, out = evaluation.unroll(env, seed_carry.agent, key, episodes, model, cfg, trainer.discount, observe)
+        out["xpos"] = jnp.concatenate([first.data.xpos[None], out["frame"][0]])
+        out["xquat"] = jnp.concatenate([first.data.xquat[None], out["frame"][1]])
         out["alive"] = jnp.concatenate([jnp.ones((1, episodes), bool), out["alive"]])
         del out["frame"]
         return out

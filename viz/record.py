@@ -1,9 +1,11 @@
 """``gem-mjx record``: evaluation episodes of a run's agent as a Rerun recording.
 
 One code path for both outputs: the episodes are played on device into arrays
-(:mod:`gem_mjx.rollout`); with rerun-sdk installed they become a ``.rrd`` right away
+(:mod:`viz.rollout`); with rerun-sdk installed they become a ``.rrd`` right away
 (:mod:`viz.rerun_log`), without it an ``.npz`` that ``gem-mjx record --from-npz FILE.npz``
-turns into the same ``.rrd`` on any machine with the ``viz`` extra.
+turns into the same ``.rrd`` on any machine with the ``viz`` extra. The train loop calls
+:func:`write` for ``logging.record``. rerun is imported only when a ``.rrd`` is written, so
+this module imports without rerun-sdk.
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ from pathlib import Path
 import jax
 
 from gem_mjx import config as config_lib
-from gem_mjx import rollout as rollout_lib
 from gem_mjx.config import ConfigError
+from gem_mjx.host.run_dir import read_metrics
+from viz import rollout as rollout_lib
 
 
 def rerun_available() -> bool:
@@ -66,7 +69,6 @@ def record_run(run_dir: str | Path, episodes: int = 1, seed: int | None = None, 
                echo=print) -> Path:
     """Play ``episodes`` evaluation episodes of seed ``seed`` (default: the run's first) of
     the run in ``run_dir`` and write them, with the run's training curves, as a recording."""
-    from viz.rerun_log import read_metrics  # no rerun import at module level
     from gem_mjx import train as train_lib
 
     run_dir = Path(run_dir)
@@ -90,8 +92,8 @@ def record_run(run_dir: str | Path, episodes: int = 1, seed: int | None = None, 
 
 def _agent(trainer, run_dir: Path, seed: int):
     """The agent of ``seed`` from the run's latest checkpoint, or a fresh one, labeled so."""
-    from gem_mjx import checkpoint as checkpoint_lib
     from gem_mjx import train as train_lib
+    from gem_mjx.host import checkpoint as checkpoint_lib
 
     steps = checkpoint_lib.steps_on_disk(run_dir)
     if not steps:

@@ -1,0 +1,17 @@
+"""The host side of gem-mjx: the job around the jitted algorithm.
+
+The algorithm modules of ``gem_mjx`` (``train``, ``agent``, ``world_model``, ...) build
+pure, jitted functions; this subpackage owns everything that runs on the host around them:
+
+    run_dir      the run-dir format: config.yaml, metrics.jsonl (its one writer and reader),
+                 summary.json, resume configs
+    resources    memory and disk estimates and checks before a job, peak memory after
+    checkpoint   Orbax checkpoints of the train carry, for exact resume
+    loop         the chunk loop of ``gem-mjx train``: evaluation, logging, checkpoints,
+                 progress, Ctrl-C
+    bench        ``gem-mjx bench``: steady-state throughput measurements
+    report       ``gem-mjx report``: IQM tables with bootstrap CIs from run dirs
+
+Nothing here imports matplotlib or rerun: plots and recordings are ``viz/``'s, imported
+lazily where a command needs them.
+"""

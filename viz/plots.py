@@ -1,0 +1,85 @@
+"""The figures of ``gem-mjx report``, drawn with matplotlib (headless: PNG files only).
+
+``learning_curves.png``: IQM of evaluation returns over env steps with a 95% CI band, one
+line per run dir, one panel per task, published curves dashed; ``gate_rates.png``: the GEM
+variants' gate pass rates the same way. The statistics come from :mod:`gem_mjx.host.report`;
+matplotlib is imported only when a figure is drawn (only ``viz/`` imports it).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from gem_mjx.host.report import Reference, Run, curve, reference_key
+
+
+def _panels(tasks: list[str]):
+    """A figure with a panel per task (up to 3 a row): pyplot, the figure, task -> axes."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless: files only
+    import matplotlib.pyplot as plt
+
+    cols = min(3, len(tasks))
+    rows = math.ceil(len(tasks) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
+    for ax in axes.flat[len(tasks):]:
+        ax.set_visible(False)
+    return plt, fig, dict(zip(tasks, axes.flat))
+
+
+def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | None = None) -> Path:
+    """Each run's evaluation-return IQM and 95% CI over env steps, with ``reference``'s
+    published curves dashed where a task matches; written to ``path``."""
+    tasks = sorted({r.task for r in runs})
+    plt, fig, axes = _panels(tasks)
+    for run in runs:
+        point, low, high = curve(run.eval_returns)
+        ax = axes[run.task]
+        line, = ax.plot(run.eval_steps, point, label=f"{run.algo} ({run.path.name})")
+        ax.fill_between(run.eval_steps, low, high, color=line.get_color(), alpha=0.25)
+    for method, curves in (reference or {}).items():
+        for task, ax in axes.items():
+            key = reference_key(task, curves)
+            if key is not None:
+                # The part that the runs span and the next published point (curves go to 1M steps).
+                last = max(int(r.eval_steps[-1]) for r in runs if r.task == task)
+                steps, values = curves[key]
+                keep = steps <= steps[min(np.searchsorted(steps, last), steps.size - 1)]
+                ax.plot(steps[keep], values[keep], "o--", markersize=3, linewidth=1, label=f"published {method}")
+    for task, ax in axes.items():
+        ax.set(title=task, xlabel="env steps", ylabel="eval return (IQM, 95% CI)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_gate_rates(runs: list[Run], path: Path) -> Path | None:
+    """The bc and reg gate pass rates (IQM over seeds, 95% CI) of the runs that logged them,
+    written to ``path``; None (no file) when none did."""
+    gated = [r for r in runs if r.gate_rates]
+    if not gated:
+        return None
+    plt, fig, axes = _panels(sorted({r.task for r in gated}))
+    for run in gated:
+        ax = axes[run.task]
+        color = None
+        for role, style in (("bc", "-"), ("reg", "--")):
+            if role in run.gate_rates:
+                steps, rates = run.gate_rates[role]
+                point, low, high = curve(rates)
+                line, = ax.plot(steps, point, style, color=color, label=f"{role} gate, {run.path.name}")
+                color = line.get_color()
+                ax.fill_between(steps, low, high, color=color, alpha=0.2)
+    for task, ax in axes.items():
+        ax.set(title=task, xlabel="env steps", ylabel="gate pass rate (IQM over seeds)", ylim=(0, 1))
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
