@@ -58,7 +58,7 @@ _REGISTRY: dict[str, TaskSpec] = {
 }
 
 
-# HumanoidBench locomotion (../shared/humanoidbench.md), both robots; envs.robots.scenes
+# HumanoidBench locomotion (docs/humanoidbench.md), both robots; envs.robots.scenes
 # builds a scene for each (it imports mujoco, so the list lives here, cheap to import).
 HUMANOIDBENCH_TASKS = ("stand", "walk", "run", "reach", "hurdle", "crawl", "maze", "sit_simple", "sit_hard",
                        "balance_simple", "balance_hard", "stair", "slide", "pole")

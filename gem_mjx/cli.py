@@ -43,7 +43,7 @@ def _cmd_tasks(args) -> int:
 def _cmd_algos(args) -> int:
     names = config_lib.algo_config_names()
     if not names:
-        print("no algorithm variant is implemented in this version of gem-mjx yet")
+        print(f"no algorithm variant found: {config_lib.config_dir()} holds no <algo>.yaml (reinstall gem-mjx)")
         return 0
     width = max(len(n) for n in names)
     for name in names:

@@ -2,7 +2,8 @@
 
 A config is resolved in this order, each layer overriding the previous one:
 
-1. the dataclass defaults below (TD-MPC2 defaults for a 5M model, see ../shared/DESIGN.md);
+1. the dataclass defaults below (TD-MPC2's hyperparameters for a 5M model, checked item by
+   item in tests/test_tdmpc2_parity.py);
 2. ``config=PATH``: a saved ``config.yaml`` of an earlier run (to reproduce it);
 3. ``configs/<algo>.yaml`` for the chosen ``algo=`` (one file per algorithm variant);
 4. ``preset=NAME``: ``configs/presets/NAME.yaml`` (e.g. ``cpu``: a tiny model for a CPU);
@@ -189,8 +190,9 @@ class GatingConfig:
     # which multiplies values), i.e. 2. The reg gate's lambda is agent.kl_coef.
     bc_lambda: float | None = None
     # true: the gates' Q computes each latent's part of the first layer once for its 1 + N
-    # actions (20% fewer update FLOPs for gem at 5M; equal up to float rounding, which changes
-    # the runs' bits). Off until it is measured faster on the GPU.
+    # actions (20% fewer update FLOPs for gem at 5M; 5.4% less time per env step on h1hand-walk
+    # on an H100, PERFORMANCE.md). Equal up to float rounding, but that rounding changes every
+    # run's bits, and its effect on learning has not been checked on enough seeds: off by default.
     shared_latent_q: bool = False
 
 
@@ -295,7 +297,7 @@ def model_size_names() -> list[str]:
 
 def algo_config_names() -> list[str]:
     """Algorithm variants that have a ``configs/<algo>.yaml``."""
-    return sorted(p.stem for p in config_dir().glob("*.yaml") if p.stem != "defaults")
+    return sorted(p.stem for p in config_dir().glob("*.yaml"))
 
 
 def check_algo_available(cfg: Config) -> Config:

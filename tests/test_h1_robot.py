@@ -1,8 +1,9 @@
 """The H1 / H1-hand models built in code (envs/robots/h1.py).
 
-Structure and gains are checked against fixed expectations; where the HumanoidBench reference
-MJCF is present (../shared/reference/humanoidbench, never needed at run time) the models are
-also compared with it field by field and by forward kinematics. The MJX test steps h1hand from
+Structure and gains are checked against fixed expectations; where HumanoidBench's original MJCF
+files are present (its ``humanoid_bench/assets`` folder, placed at ``shared/reference/humanoidbench``
+beside this checkout; never needed at run time) the models are also compared with them field by
+field and by forward kinematics, otherwise those tests are skipped. The MJX test steps h1hand from
 the keyframe with the keyframe joint targets.
 """
 
@@ -145,7 +146,8 @@ def _load_reference(robot):
     """The reference walk model with mesh geoms, meshes and textures removed."""
     path = REFERENCE / "envs" / f"{robot}_pos_walk.xml"
     if not path.exists():
-        pytest.skip(f"reference not present: {path}")
+        pytest.skip(f"needs HumanoidBench's original MJCF (its humanoid_bench/assets folder) at {REFERENCE}:"
+                    f" {path.name} not found")
     spec = mujoco.MjSpec.from_file(str(path))
     for geom in list(spec.geoms):
         if geom.type == mujoco.mjtGeom.mjGEOM_MESH:

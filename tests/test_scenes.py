@@ -1,5 +1,6 @@
-"""HumanoidBench scenes (envs/robots/scenes.py): structure, MJX acceptance, and agreement with the
-reference MJCF where /work/shared/reference/humanoidbench is present (skipped otherwise)."""
+"""HumanoidBench scenes (envs/robots/scenes.py): structure, MJX acceptance, and agreement with
+HumanoidBench's original MJCF files where they are present (its ``humanoid_bench/assets`` folder,
+placed at ``shared/reference/humanoidbench`` beside this checkout; skipped otherwise)."""
 
 from pathlib import Path
 
@@ -148,7 +149,8 @@ def _scene_geoms(model, data, skip_root=None):
 @pytest.fixture(scope="module")
 def reference():
     if not REF.exists():
-        pytest.skip("HumanoidBench reference files not present")
+        pytest.skip(f"needs HumanoidBench's original MJCF (its humanoid_bench/assets folder, with"
+                    f" envs/h1hand_pos_<task>.xml) at {REF}")
     walk = _reference_spec("walk").compile()
     return {"robot_nq": walk.nq, "walk_key": walk.key_qpos[0].copy()}
 

@@ -1,4 +1,6 @@
-"""One test per item of DESIGN.md's TD-MPC2 hyperparameter list."""
+"""TD-MPC2's defaults for its 5M model, one test per item: architecture, SimNorm, zero-initialized
+output layers, dropout, two-hot bins, optimizer, gradient clipping, TD target, rho weighting,
+running Q scale, policy loss, Polyak target update."""
 
 
 import jax

@@ -16,6 +16,7 @@ Entity tree of a rollout recording (``E`` episodes)::
 
 Timelines: ``step`` (agent steps) and ``sim_time`` (seconds) for rollouts, ``env_step`` for
 training. The reach goal is a mocap body, so it moves in the tree like any other body.
+For users, docs/usage.md describes recordings and this tree.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 The robot comes from :mod:`envs.robots.h1` and each task's obstacles and objects from
 :mod:`envs.robots.scenes`, both built in code. Rewards, terminations, resets and
-observations follow ../shared/humanoidbench.md (the benchmark's own definitions); what
+observations follow HumanoidBench's own definitions (its task code and MJCF files); what
 differs from the original (collision primitives, solver settings, pole capsules) is listed
 in docs/humanoidbench.md, which is why returns are "HumanoidBench-like", not identical.
 

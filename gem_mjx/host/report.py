@@ -9,7 +9,8 @@ resampled within each task), over every task except reach ones, whose return ran
 resampled independently: that is the stratification).
 
 With ``reference=FILE.json`` (published curves, ``{"source": ..., METHOD: {TASK: {STEP:
-RETURN}}}`` as in ../shared/reference/), each row also gives every method's published return
+RETURN}}}``, e.g. ``{"source": "TD-MPC2's released DMC curves", "tdmpc2": {"cartpole-swingup":
+{"100000": 839.4}}}``), each row also gives every method's published return
 at the row's env steps (linear interpolation between the file's steps, none outside them)
 and the learning curves draw the published curves dashed. A task matches a file key by name,
 or for ``h1hand-<task>`` by ``<task>`` with ``-`` as ``_`` (HumanoidBench's names).
