@@ -19,6 +19,9 @@ import pytest
 from gem_mjx import cli, config
 from gem_mjx.host import checkpoint, loop
 
+# Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
+pytestmark = pytest.mark.slow
+
 ARGS = ["algo=tdmpc2", "preset=tiny", "task=cartpole-balance", "num_envs=2", "seed_steps=100", "steps=1000",
         "seeds=2", "log_every=50", "eval_every=500", "eval_episodes=1", "episode_length=100", "capacity=1000",
         "checkpoint_every=200", "keep=2", "progress=false"]

@@ -16,6 +16,9 @@ import pytest
 
 import envs
 
+# Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
+pytestmark = pytest.mark.slow
+
 HELPER = Path(__file__).parent / "helpers" / "humanoidbench_run.py"
 TASKS = [f"{robot}-{task}" for robot in ("h1hand", "h1") for task in envs.HUMANOIDBENCH_TASKS]
 OBS = {"h1hand": 151, "h1": 51}

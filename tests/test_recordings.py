@@ -17,6 +17,9 @@ from gem_mjx import cli, config  # noqa: E402
 from gem_mjx.host import loop, run_dir as run_dir_lib  # noqa: E402
 from viz import record, rerun_log, rollout as rollout_lib  # noqa: E402
 
+# Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
+pytestmark = pytest.mark.slow
+
 
 def read_rrd(path) -> dict[str, list]:
     """``{entity path: [record batches]}`` of the recording in ``path``."""

@@ -19,6 +19,9 @@ import pytest
 from gem_mjx import config, train
 from gem_mjx.host import loop, resources
 
+# Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
+pytestmark = pytest.mark.slow
+
 HELPER = Path(__file__).parent / "helpers" / "sweep_run.py"
 SWEEP = ["seeds=4", "seed=5"]
 

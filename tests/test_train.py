@@ -28,6 +28,9 @@ from gem_mjx import config
 from gem_mjx.host import loop as run
 from gem_mjx.host import resources
 
+# Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
+pytestmark = pytest.mark.slow
+
 TRAIN_ARGS = [
     "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=4000",
     "seed_steps=1000", "log_every=1000", "eval_every=4000", "eval_episodes=8", "capacity=20000",

@@ -17,6 +17,9 @@ import pytest
 
 from gem_mjx import config
 
+# Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
+pytestmark = pytest.mark.slow
+
 VARIANTS = ["gem", "gem_no_gpd", "gem_only_pi_s", "gem_only_pi_bc", "pompc", "pompc_lr", "bmpc", "tdmpc2"]
 HELPER = Path(__file__).parent / "helpers" / "variant_run.py"
 
