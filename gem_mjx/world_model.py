@@ -232,6 +232,10 @@ class WorldModel:
                 rounding; no dropout): the gates evaluate 1 + N actions per latent.
         """
         c = self.cfg
+        if reduce not in ("logits", "pair", "min", "avg"):
+            raise ValueError(f"unknown Q reduction '{reduce}'; valid: logits, pair, min, avg")
+        if key is None and reduce != "logits":
+            raise ValueError(f"Q with reduce='{reduce}' picks two random heads: it needs a key")
         roles = self.q_roles if roles is None else tuple(roles)
         members = _part({"qs": params["qs"] if target is None else target}, "qs")
         groups = np.array([self.q_index(r) for r in roles])
@@ -261,9 +265,7 @@ class WorldModel:
             return values
         if reduce == "min":
             return jnp.min(values, axis=1)
-        if reduce == "avg":
-            return jnp.mean(values, axis=1)
-        raise ValueError(f"unknown Q reduction '{reduce}'; valid: logits, pair, min, avg")
+        return jnp.mean(values, axis=1)
 
 
 def _indices(roles, index_of) -> jax.Array:

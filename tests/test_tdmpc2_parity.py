@@ -243,3 +243,13 @@ def test_polyak_target_update_with_tau():
                                    jax.tree.leaves(new.params["qs"])):
         np.testing.assert_allclose(np.asarray(t_new), (1 - tau) * np.asarray(t_old) + tau * np.asarray(p_new), rtol=1e-5, atol=1e-7)
     assert int(new.updates) == 1 and all(np.isfinite(float(v)) for v in metrics.values())
+
+
+def test_q_rejects_an_unknown_reduction_and_a_missing_key():
+    cfg, model = _tiny()
+    params = model.init(jax.random.PRNGKey(0))
+    z, a = jnp.zeros((1, cfg.model.latent_dim)), jnp.zeros((1, 2))
+    with pytest.raises(ValueError, match="unknown Q reduction 'median'; valid: logits, pair, min, avg"):
+        model.q(params, z, a, jax.random.PRNGKey(1), "median")
+    with pytest.raises(ValueError, match="needs a key"):
+        model.q(params, z, a, reduce="min")
