@@ -1,4 +1,5 @@
-"""The single-scan training pipeline.
+"""The single-scan training pipeline: one seed's scan step (:class:`SeedStep`), the chunk's
+on-device summary, and the jitted functions of a job over all its seeds (:func:`make_train`).
 
 ``make_train(cfg, env)`` returns a :class:`Trainer` whose ``chunk(carry)`` is ONE jitted
 ``lax.scan`` over ``scan_steps`` steps, each of which, for every seed (``vmap``) and all
@@ -7,7 +8,7 @@ writes the replay buffer, and runs the step's gradient updates as an inner loop.
 phase is decided on device from the shared step counter: no updates before ``seed_steps``,
 ``seed_steps * utd`` pretraining updates at the step that crosses it (the world model and the
 Q functions only, unless ``train.pretrain_policies``; no lazy reanalyze), then
-``num_envs * utd`` updates per step. The step counter is shared by all seeds (not
+``num_envs * utd`` updates per step (:mod:`gem_mjx.schedule`). The step counter is shared by all seeds (not
 vmapped), so these branches stay real branches under the seed ``vmap``.
 
 Seeds: seed i of a sweep with base seed B is the run with seed B + i (its own networks,
