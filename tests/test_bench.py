@@ -22,6 +22,7 @@ def _models():
     return agent.model_for(cfg, 7, 3), agent.model_for(bf16, 7, 3)
 
 
+@pytest.mark.slow  # compiles a full rollout or a train chunk
 def test_bf16_matmuls_keep_float32_parameters_and_outputs_close_to_float32():
     m32, m16 = _models()
     params = m32.init(jax.random.PRNGKey(0))

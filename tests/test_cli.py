@@ -85,6 +85,7 @@ def test_bench_rejects_unknown_override(capsys):
     assert code == 2 and "unknown override 'colour' for task 'pendulum-swingup'; valid overrides:" in err
 
 
+@pytest.mark.slow  # compiles a full rollout or a train chunk
 def test_bench_env_measures_a_real_rollout(capsys):
     result = bench.bench_env("pendulum-swingup", num_envs=2, steps=5, repeats=2)
     assert result.finite and result.compile_s > 0 and result.step_ms > 0
@@ -106,6 +107,7 @@ def test_console_script_runs_with_clean_output():
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
 
 
+@pytest.mark.slow  # compiles a full rollout or a train chunk
 def test_bench_train_reports_steady_state_rates(capsys):
     code, out, err = run_cli(capsys, "bench", "train", "algo=tdmpc2", "preset=tiny", "task=pendulum-swingup",
                              "num_envs=2", "log_every=16", "chunks=1")

@@ -58,7 +58,9 @@ _CACHE = {}
 DMC_TASKS = [n for n in envs.names() if n.split("-")[0] not in ("h1", "h1hand")]
 
 
-@pytest.fixture(params=DMC_TASKS, scope="session")
+# The humanoid's rollouts compile for about a minute each: outside the fast loop.
+@pytest.fixture(params=[pytest.param(t, marks=pytest.mark.slow) if t.startswith("humanoid") else t for t in DMC_TASKS],
+                scope="session")
 def rollout(request):
     if request.param not in _CACHE:
         _CACHE[request.param] = _rollout(request.param)

@@ -264,6 +264,7 @@ def test_standing_dynamics_match_reference(models, references):
 # -- MJX ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # compiles a full rollout or a train chunk
 def test_h1hand_keyframe_targets_in_mjx(models):
     """MJX with the few-iteration solver: no NaN, and the same motion as a 100-iteration solve.
 

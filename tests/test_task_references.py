@@ -81,6 +81,7 @@ def _reference_humanoid(mj_model, qpos, qvel, ctrl, move_speed):
     return obs, small_control * standing * upright * move
 
 
+@pytest.mark.slow  # compiles a full rollout or a train chunk
 @pytest.mark.parametrize("task", ["humanoid-stand", "humanoid-walk"])
 def test_humanoid_observation_and_reward_match_mujoco_c(task):
     env = envs.make(task)
@@ -104,6 +105,7 @@ def test_humanoid_observation_and_reward_match_mujoco_c(task):
         np.testing.assert_allclose(float(reward), ref_reward, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.slow  # compiles a full rollout or a train chunk
 def test_humanoid_reset_is_random_in_range_and_off_the_floor():
     env = envs.make("humanoid-walk")
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 8))
