@@ -3,7 +3,7 @@
 A config is resolved in this order, each layer overriding the previous one:
 
 1. the dataclass defaults below (TD-MPC2's hyperparameters for a 5M model, checked item by
-   item in tests/test_tdmpc2_parity.py);
+   item in tests/test_world_model.py and tests/test_agent.py);
 2. ``config=PATH``: a saved ``config.yaml`` of an earlier run (to reproduce it);
 3. ``configs/<algo>.yaml`` for the chosen ``algo=`` (one file per algorithm variant);
 4. ``preset=NAME``: ``configs/presets/NAME.yaml`` (e.g. ``cpu``: a tiny model for a CPU);

@@ -26,3 +26,19 @@ def tiny_config():
     from gem_mjx import config
 
     return config.load(["preset=tiny"])
+
+
+@pytest.fixture(scope="session")
+def gem():
+    """A tiny GEM-MPC agent with random non-zero heads: ``(cfg, model, state)``."""
+    from helpers.references import tiny_agent
+
+    return tiny_agent("algo=gem")
+
+
+@pytest.fixture(scope="session")
+def gem_term():
+    """The same with a termination head."""
+    from helpers.references import tiny_agent
+
+    return tiny_agent("algo=gem", "model.termination=true")

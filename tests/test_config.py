@@ -147,3 +147,8 @@ def test_saved_config_with_unknown_key_is_rejected(tmp_path):
         config.load_file(path)
     with pytest.raises(ConfigError, match="config file not found"):
         config.load([f"config={tmp_path / 'missing.yaml'}"])
+
+
+def test_matmul_dtype_is_validated():
+    with pytest.raises(config.ConfigError, match="model.matmul_dtype must be float32 or bfloat16, got 'float16'"):
+        config.validate(config.load(["preset=tiny", "matmul_dtype=float16"]))

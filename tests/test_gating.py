@@ -1,10 +1,14 @@
-"""Gates of Gated Planning Distillation against a float64 reference (eq:bc_gating, eq:reg_gating)."""
+"""Gated Planning Distillation (gating.py) against float64 references: the gate test
+(eq:bc_gating, eq:reg_gating) on given values and on the real networks as the update
+evaluates it, the masking the distillation losses use, and the rates of a log interval."""
 
-import numpy as np
+import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from gem_mjx import gating, losses
+from helpers.references import OBS, A, dist, encode, np_heads
 
 
 def reference_gate(q_samples, q_planner, lam):
@@ -72,3 +76,37 @@ def test_gate_rates_weight_the_updates_of_a_log_interval_by_their_targets():
     assert float(gating.rates(sums)["gate/bc_rate"]) == pytest.approx(4 / 7)
     assert np.isnan(float(gating.rates(empty)["gate/bc_rate"]))
     assert "gate/reg_rate" not in gating.rates(sums)
+
+
+@pytest.mark.parametrize("role,large", [("bc", False), ("s", True)])
+def test_gate_of_the_update_matches_a_float64_reference(gem, role, large):
+    cfg, model, state = gem
+    rng = np.random.default_rng(9)
+    params = state.params
+    z = encode(model, params, jnp.asarray(rng.normal(size=(2, 16, OBS)), jnp.float32))
+    planner_action = jnp.asarray(rng.uniform(-1, 1, size=(2, 16, A)), jnp.float32)
+    mean, log_std = dist(model, params, z, "bc" if role == "bc" else "reg")
+    key, num = jax.random.PRNGKey(9), 6
+
+    key_sample, key_q = jax.random.split(key)
+    eps = np.asarray(jax.random.normal(key_sample, (num,) + mean.shape), np.float64)
+    samples = np.tanh(np.asarray(mean, np.float64) + np.exp(np.asarray(log_std, np.float64)) * eps)
+    heads = jax.random.choice(key_q, model.cfg.num_q, (2,), replace=False)
+    q_p = np_heads(model, params, z, planner_action, heads, role).mean(0)
+    q_i = np.stack([np_heads(model, params, z, jnp.asarray(samples[i], jnp.float32), heads, role).mean(0)
+                    for i in range(num)])
+    # large: Q / lam reaches 400, where exp overflows float32 (max about e^88) but not float64.
+    lam = np.abs(np.concatenate([q_i.ravel(), q_p.ravel()])).max() / 400 if large else 2.0
+    with np.errstate(over="raise"):
+        lhs = np.mean(np.exp(q_i / lam), axis=0)
+        rhs = np.exp(q_p / lam)
+    want = lhs <= rhs
+    passes = jax.jit(lambda *args: gating.passes(model, params, *args, role, gating.Gate(num, float(lam)), key))
+    got = np.asarray(passes(z, planner_action, mean, log_std))
+    margin = np.abs(np.log(lhs) - np.log(rhs))
+    decided = margin > 1e-3 * max(1.0, float(np.abs(q_p).max() / lam))  # float32 vs float64: leave ties out
+    assert decided.mean() > 0.9
+    np.testing.assert_array_equal(got[decided], want[decided])
+    if large:
+        assert np.abs(q_i / lam).max() > 88
+    assert 0 < want.mean() < 1

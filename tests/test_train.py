@@ -1,4 +1,5 @@
-"""The training pipeline end to end on CPU: learning, tracing, seeds, run dir, Ctrl-C.
+"""The train loop (train.py, schedule.py, host/loop.py) end to end on CPU: learning, tracing,
+seeds, run dir, Ctrl-C, the seed phase's length.
 
 One tiny TD-MPC2 job on cartpole-balance (3 seeds vmapped, 4000 steps) is trained once per
 session and inspected by several tests; a GEM-MPC job (2 seeds, 8000 steps) checks learning.
@@ -24,12 +25,12 @@ import numpy as np
 import pytest
 
 import envs
-from gem_mjx import config
+from gem_mjx import config, schedule
 from gem_mjx.host import loop as run
 from gem_mjx.host import resources
 
-# Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
-pytestmark = pytest.mark.slow
+# The tests that train are outside the fast loop (-m "not slow").
+SLOW = pytest.mark.slow
 
 TRAIN_ARGS = [
     "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=4000",
@@ -101,6 +102,7 @@ def trained_gem(tmp_path_factory):
     return run.train(cfg, echo=lambda *_: None)
 
 
+@SLOW
 def test_tiny_gem_learns_cartpole_balance(trained_gem):
     # A random policy lets the pole fall and swing: about 327 +- 64 (std over episodes) of the
     # 1000 a balanced pole earns. 8 seeds of this job at 8000 steps: 667, 690, 684, 602, 559,
@@ -109,6 +111,7 @@ def test_tiny_gem_learns_cartpole_balance(trained_gem):
     _assert_learned(_final_returns(trained_gem, GEM_SEEDS), bar=470.0, spread=55)
 
 
+@SLOW
 def test_gem_distills_only_real_plans(trained_gem):
     # The pretraining updates at the end of the seed phase see only random actions: no plan
     # to distill, so no gate rate; once the planner acts, both gates pass some targets.
@@ -125,6 +128,7 @@ def _records(result):
     return [json.loads(line) for line in (result.run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
+@SLOW
 def test_run_dir_holds_resolved_config_and_metrics(trained):
     cfg = config.load_file(trained.run_dir / "config.yaml")
     assert cfg == config.load(TRAIN_ARGS + [f"run_dir={trained.run_dir}"])
@@ -148,6 +152,7 @@ def test_run_dir_holds_resolved_config_and_metrics(trained):
 REFERENCE_RTOL = 0.1
 
 
+@SLOW
 def test_tdmpc2_first_log_point_matches_the_recorded_run(trained):
     # tests/data/tdmpc2_reference_metrics.json: this very run (TRAIN_ARGS), first log point
     # (seed phase + pretraining) of every seed, re-recorded on purpose when TD-MPC2's path
@@ -167,12 +172,14 @@ def test_tdmpc2_first_log_point_matches_the_recorded_run(trained):
                                            err_msg=f"{key} at {want['step']}, seed {want['seed']}")
 
 
+@SLOW
 def test_chunk_is_compiled_once_across_calls(trained):
     chunks = trained.steps // trained.trainer.schedule.steps_per_chunk
     assert chunks >= 4
     assert sum("chunk" in name for name in LOWERED_DURING_TRAINING) == 1, LOWERED_DURING_TRAINING
 
 
+@SLOW
 def test_two_seeds_learn_different_parameters(trained):
     params = trained.carry.seeds.agent.params
     leaves = jax.tree.leaves(params)
@@ -181,6 +188,7 @@ def test_two_seeds_learn_different_parameters(trained):
     assert np.isfinite(np.concatenate([np.asarray(leaf).ravel() for leaf in leaves])).all()
 
 
+@SLOW
 def test_existing_run_dir_is_refused_before_any_work(trained):
     before = (trained.run_dir / "metrics.jsonl").read_bytes()
     cfg = config.load(TRAIN_ARGS + [f"run_dir={trained.run_dir}"])
@@ -189,6 +197,7 @@ def test_existing_run_dir_is_refused_before_any_work(trained):
     assert (trained.run_dir / "metrics.jsonl").read_bytes() == before
 
 
+@SLOW
 def test_sigint_stops_after_the_current_chunk_and_keeps_metrics(trained, tmp_path):
     cfg = config.load(TRAIN_ARGS + [f"run_dir={tmp_path / 'interrupted'}"])
     # Whatever handlers the process started with (a shell's background job starts with SIGINT
@@ -211,11 +220,18 @@ def test_replay_that_cannot_fit_is_refused_with_its_size(tmp_path):
     assert not (tmp_path / "huge").exists()
 
 
+def test_seed_phase_is_ten_thousand_steps_on_humanoidbench():
+    assert schedule.default_seed_steps(envs.make("h1hand-stand")) == 10_000
+    assert schedule.default_seed_steps(envs.make("h1-walk")) == 10_000
+    assert schedule.default_seed_steps(envs.make("cartpole-swingup")) == 2500  # max(1000, 5 * 500)
+
+
 def test_memory_figures_use_the_unit_they_fill():
     assert [resources.format_bytes(n) for n in (3 * 2**30, 5.5 * 2**20, 2048, 12)] == ["3.00 GiB", "5.50 MiB", "2.00 KiB",
                                                                                 "12 B"]
 
 
+@SLOW
 def test_replay_is_written_in_place_in_the_compiled_chunk(trained):
     """Donation and in-place writes: the compiled chunk never copies a replay-sized buffer
     (a copy per scan step would cost a full pass over the replay on every env step)."""
