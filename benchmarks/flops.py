@@ -20,7 +20,7 @@ ALGOS = ("tdmpc2", "pompc", "gem_no_gpd", "gem", "bmpc", "pompc_lr")
 
 def main(args):
     rates = [float(r) for r in os.environ.get("RATES", "17 117").split()]
-    print(f"| algo | plan GFLOP (num_envs envs) | update GFLOP | " + " | ".join(
+    print("| algo | plan GFLOP (num_envs envs) | update GFLOP | " + " | ".join(
         f"floor ms plan / update @ {r:g} TFLOP/s" for r in rates) + " |")
     for algo in ALGOS:
         cfg = config_lib.validate(config_lib.load([f"algo={algo}", *args]))

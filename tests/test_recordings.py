@@ -5,7 +5,6 @@ gives the same recording (``rerun rrd compare``); training with record=true writ
 import json
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
