@@ -42,3 +42,18 @@ def gem_term():
     from helpers.references import tiny_agent
 
     return tiny_agent("algo=gem", "model.termination=true")
+
+
+# The files that take longest on a cold cache (2-core CPU, 2026-12-18: test_train about 16
+# minutes, test_checkpoints 10, test_humanoidbench_physics 9, the others 6 or less) start
+# first, so that the two workers (pyproject.toml's addopts) do not end on one long file.
+_LONGEST_FIRST = ("test_train.py", "test_checkpoints.py", "test_humanoidbench_physics.py", "test_variants.py",
+                  "test_sweeps.py", "test_recordings.py", "test_envs.py")
+
+
+def pytest_collection_modifyitems(items):
+    def rank(item):
+        name = item.path.name
+        return _LONGEST_FIRST.index(name) if name in _LONGEST_FIRST else len(_LONGEST_FIRST)
+
+    items.sort(key=rank)  # stable: within a file, and among the other files, the usual order
