@@ -3,6 +3,8 @@ per-part learning rates and Adam epsilons, gradient clipping per part and per po
 update (Polyak targets, pretraining that leaves the policies alone, a Q target that does not
 see the running scale), and lazy reanalyze's write-back into the replay buffer."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -83,9 +85,13 @@ def test_each_policy_is_clipped_on_its_own():
 # ----------------------------------------------------------------------------- one update
 
 
+@functools.partial(jax.jit, static_argnums=(2, 3, 5))
+def _jitted_update(state, batch, model, cfg, train_policies, discount):
+    return agent.update(state, batch, jax.random.PRNGKey(3), model, cfg, discount, train_policies)
+
+
 def _update(state, batch, model, cfg, train_policies=True, discount=0.95):
-    return jax.jit(lambda s, b, k, p: agent.update(s, b, k, model, cfg, discount, p))(
-        state, batch, jax.random.PRNGKey(3), jnp.bool_(train_policies))
+    return _jitted_update(state, batch, model, cfg, jnp.bool_(train_policies), discount)
 
 
 def _same(a, b):

@@ -7,6 +7,7 @@ the planner-to-pre-squash map, bounded at the action bounds) and the ungated dis
 losses."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +18,7 @@ from gem_mjx import agent, losses, math as gm, replay
 from gem_mjx.config import load
 from gem_mjx.replay import Batch
 from helpers.references import (A, OBS, dist, encode, np_heads, np_plan_to_presquash, random_batch,
-                                sample_action)
+                                sample_action, tiny_tdmpc2)
 
 
 # ----------------------------------------------------------------------------- TD targets
@@ -34,9 +35,9 @@ def test_regularized_td_target_matches_the_soft_bellman_formula():
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
 
 
+@functools.partial(jax.jit, static_argnums=(0, 7, 8))
 def _td_targets(model, params, target_qs, next_z, reward, terminated, key, discount, weight):
-    return jax.jit(lambda *a: losses.td_targets(model, *a, discount, weight))(
-        params, target_qs, next_z, reward, terminated, key)
+    return losses.td_targets(model, params, target_qs, next_z, reward, terminated, key, discount, weight)
 
 
 def test_soft_td_targets_match_a_float64_reference(gem):
@@ -74,13 +75,8 @@ def test_soft_td_targets_match_a_float64_reference(gem):
     np.testing.assert_allclose(got[1], want_bc, rtol=1e-4, atol=1e-4)
 
 
-def _tiny(num_q=2):
-    cfg = load(["algo=tdmpc2", "preset=tiny", f"num_q={num_q}", "horizon=3"])
-    return cfg, agent.model_for(cfg, 5, 2)
-
-
 def test_td_target_is_min_of_two_target_heads_without_bootstrap_through_termination():
-    cfg, model = _tiny(num_q=2)
+    cfg, model = tiny_tdmpc2(num_q=2)
     params = jax.jit(model.init)(jax.random.PRNGKey(0))
     target = jax.tree.map(lambda x: x + 0.05 * jax.random.normal(jax.random.PRNGKey(5), x.shape), params["qs"])
     z = jax.random.uniform(jax.random.PRNGKey(1), (6, cfg.model.latent_dim))
@@ -102,8 +98,9 @@ def test_td_target_is_min_of_two_target_heads_without_bootstrap_through_terminat
     np.testing.assert_allclose(np.asarray(td), expected, rtol=1e-5, atol=1e-6)
 
 
+@functools.partial(jax.jit, static_argnums=(0, 5, 6))
 def _world_model_loss(model, params, state, batch, key, cfg, discount):
-    return jax.jit(lambda p, s, b, k: agent.world_model_loss(model, p, s, b, k, cfg, discount))(params, state, batch, key)
+    return agent.world_model_loss(model, params, state, batch, key, cfg, discount)
 
 
 def test_target_qs_run_without_dropout(gem_term):
@@ -141,7 +138,7 @@ def _batch(cfg, mask):
 
 
 def test_world_model_loss_weights_steps_by_rho_t_and_ignores_masked_steps():
-    cfg, model = _tiny()
+    cfg, model = tiny_tdmpc2()
     h = cfg.planner.horizon
     full = _batch(cfg, jnp.ones((h, 8)))
     state = jax.jit(lambda k: agent.init_agent(k, model, cfg))(jax.random.PRNGKey(0))
@@ -203,7 +200,7 @@ def test_running_scale_is_5_95_percentile_range_clamped_at_1_lerped_by_tau():
 
 
 def test_policy_loss_is_entropy_regularized_scaled_q_and_leaves_q_untouched():
-    cfg, model = _tiny()
+    cfg, model = tiny_tdmpc2()
     params = jax.jit(model.init)(jax.random.PRNGKey(0))
     zs = jax.random.uniform(jax.random.PRNGKey(1), (cfg.planner.horizon + 1, 8, cfg.model.latent_dim))
     batch = _batch(cfg, jnp.ones((cfg.planner.horizon, 8)))

@@ -15,6 +15,7 @@ from gem_mjx import config as config_lib
 from gem_mjx import math as gm
 from gem_mjx.config import ModelConfig, load
 from gem_mjx.world_model import WorldModel
+from helpers.references import tiny_tdmpc2
 
 OBS, ACT = 67, 21  # humanoid's sizes
 
@@ -99,13 +100,8 @@ def test_dropout_only_in_the_first_q_layer_and_only_when_training():
     assert len(dropout_rows) == 1  # of two hidden layers, one has dropout
 
 
-def _tiny(num_q=2):
-    cfg = load(["algo=tdmpc2", "preset=tiny", f"num_q={num_q}", "horizon=3"])
-    return cfg, agent.model_for(cfg, 5, 2)
-
-
 def test_q_avg_and_min_use_two_distinct_heads():
-    cfg, model = _tiny(num_q=5)
+    cfg, model = tiny_tdmpc2(num_q=5)
     params = jax.jit(model.init)(jax.random.PRNGKey(0))
     params["qs"] = jax.tree.map(lambda x: x + 0.1 * jax.random.normal(jax.random.PRNGKey(7), x.shape), params["qs"])
     z = jax.random.uniform(jax.random.PRNGKey(1), (1, cfg.model.latent_dim))
@@ -121,7 +117,7 @@ def test_q_avg_and_min_use_two_distinct_heads():
 
 
 def test_q_rejects_an_unknown_reduction_and_a_missing_key():
-    cfg, model = _tiny()
+    cfg, model = tiny_tdmpc2()
     params = jax.eval_shape(model.init, jax.random.PRNGKey(0))  # the checks run before any computation
     z, a = jnp.zeros((1, cfg.model.latent_dim)), jnp.zeros((1, 2))
     with pytest.raises(ValueError, match="unknown Q reduction 'median'; valid: logits, pair, min, avg"):

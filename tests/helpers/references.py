@@ -32,6 +32,13 @@ def tiny_agent(*overrides: str, obs: int = OBS, action: int = A):
     return cfg, model, build(jax.random.PRNGKey(0))
 
 
+def tiny_tdmpc2(num_q=2):
+    """``(cfg, model)`` of a tiny TD-MPC2 with ``num_q`` Q heads, horizon 3, 5 observations and
+    2 actions (parameters not initialized)."""
+    cfg = load(["algo=tdmpc2", "preset=tiny", f"num_q={num_q}", "horizon=3"])
+    return cfg, agent.model_for(cfg, 5, 2)
+
+
 def np_two_hot_inv(logits, model_cfg):
     """float64 expectation of the two-hot bins, mapped back by symexp."""
     logits = np.asarray(logits, np.float64)
