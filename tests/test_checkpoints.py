@@ -28,8 +28,9 @@ ARGS = ["algo=tdmpc2", "preset=tiny", "task=cartpole-balance", "num_envs=2", "se
 
 
 def _train(*args, wait=True, **kwargs):
-    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip(),
-           "PYTHONUNBUFFERED": "1",
+    # XLA's default optimization level, as in this process: the in-process runs below then load
+    # the programs the first subprocess compiled (XLA flags are part of the cache key).
+    env = {**os.environ, "PYTHONUNBUFFERED": "1",
            # the suite's persistent compilation cache: every run after the first loads its programs
            "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir or "",
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.2", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}

@@ -25,8 +25,13 @@ OBS = {"h1hand": 151, "h1": 51}
 EXTRA_OBS = {"reach": 6, "sit_hard": 13, "balance_simple": 13, "balance_hard": 26}
 
 
+# XLA's lowest CPU optimization level, and LLVM without its expensive passes: h1hand-maze
+# compiles in 55 s instead of 73 (2-core CPU, 2026-12-18); these programs run 2 or 1000 steps.
+FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+
+
 def _run(args: list[str]) -> list[dict]:
-    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()}
+    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE).strip()}
     done = subprocess.run([sys.executable, str(HELPER), *args], capture_output=True, text=True, env=env, timeout=1800)
     assert done.returncode == 0, f"{args[:2]} failed:\n{done.stderr[-3000:]}"
     return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]

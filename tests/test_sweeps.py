@@ -40,8 +40,9 @@ def _run(out: Path, runs: list[dict], devices: int) -> dict:
 @pytest.fixture(scope="module")
 def sweeps(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweeps")
+    # The sharded sweep is compared with "sweep", the same sweep in the one-device process.
     jobs = [
-        ([{"name": "sharded", "args": SWEEP + ["devices=2"]}, {"name": "one_device", "args": SWEEP + ["devices=1"]}], 2),
+        ([{"name": "sharded", "args": SWEEP + ["devices=2"]}], 2),
         ([{"name": "sweep", "args": SWEEP}, {"name": "single", "args": ["seeds=1", "seed=7"]},
           {"name": "poisoned", "args": SWEEP, "poison": 1}], 1),
     ]
@@ -98,7 +99,7 @@ def test_seed_i_of_a_sweep_reproduces_the_single_run_with_that_seed(sweeps):
 
 
 def test_a_sweep_sharded_over_two_devices_equals_it_on_one(sweeps):
-    sharded, single_device = sweeps["sharded"], sweeps["one_device"]
+    sharded, single_device = sweeps["sharded"], sweeps["sweep"]
     assert sharded["devices"] == 2 and single_device["devices"] == 1
     a, b = _records(sharded), _records(single_device)
     assert sorted(a) == sorted(b) == [5, 6, 7, 8]

@@ -1,16 +1,18 @@
 """The train loop (train.py, schedule.py, host/loop.py) end to end on CPU: learning, tracing,
 seeds, run dir, Ctrl-C, the seed phase's length.
 
-One tiny TD-MPC2 job on cartpole-balance (3 seeds vmapped, 4000 steps) is trained once per
-session and inspected by several tests; a GEM-MPC job (2 seeds, 8000 steps) checks learning.
+One tiny TD-MPC2 job on cartpole-balance (3 seeds vmapped, 2000 steps: the seed phase with
+its pretraining updates, then one chunk of regular updates) is trained once per session and
+inspected by several tests; a GEM-MPC job (2 seeds, 8000 steps) checks learning.
 
 Learning is checked on the mean over seeds against a bar set from an 8-seed run of that very
 job (2-core CPU, 2026-12-15, `gem-mjx train ... seeds=8`, the settings below): a rerun on
 another machine is a rerun with other seeds (CPU numerics differ in the last bits, and
 training amplifies them), so the bar sits several standard errors of the 2-seed mean below
 the measured mean, and far above what a random policy scores. TD-MPC2's learning is not
-checked here: at the 4000 steps this suite can afford, its 8-seed mean (420, std 71) is too
-close to a random policy's (327) for any bar to hold several standard errors on both sides;
+checked here: at the few thousand steps this suite can afford, its 8-seed mean (420, std 71
+at 4000 steps) is too close to a random policy's (327) for any bar to hold several standard
+errors on both sides;
 its update is guarded by the first log point below instead.
 """
 
@@ -33,13 +35,16 @@ from gem_mjx.host import resources
 SLOW = pytest.mark.slow
 
 TRAIN_ARGS = [
-    "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=4000",
-    "seed_steps=1000", "log_every=1000", "eval_every=4000", "eval_episodes=8", "capacity=20000",
+    "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=2000",
+    "seed_steps=1000", "log_every=1000", "eval_every=2000", "eval_episodes=8", "capacity=20000",
     "progress=false",
 ]
 SEEDS = 3
-GEM_ARGS = [a.replace("algo=tdmpc2", "algo=gem").replace("seeds=3", "seeds=2").replace("steps=4000", "steps=8000")
-            .replace("eval_every=4000", "eval_every=8000") for a in TRAIN_ARGS]
+GEM_ARGS = [
+    "algo=gem", "preset=cpu", "task=cartpole-balance", "seeds=2", "num_envs=4", "steps=8000",
+    "seed_steps=1000", "log_every=1000", "eval_every=8000", "eval_episodes=8", "capacity=20000",
+    "progress=false",
+]
 GEM_SEEDS = 2
 
 
@@ -134,7 +139,7 @@ def test_run_dir_holds_resolved_config_and_metrics(trained):
     assert cfg == config.load(TRAIN_ARGS + [f"run_dir={trained.run_dir}"])
     records = _records(trained)
     assert {r["seed"] for r in records} == set(range(SEEDS))
-    assert sorted({r["step"] for r in records}) == list(range(1000, 4001, 1000))
+    assert sorted({r["step"] for r in records}) == [1000, 2000]
     for key in ("step", "seed", "wall_s", "train/return", "loss/consistency", "loss/value", "loss/pi", "train/updates",
                 "grad_norm/pi_s", "grad_norm/world_model"):
         assert key in records[-1]
@@ -174,8 +179,10 @@ def test_tdmpc2_first_log_point_matches_the_recorded_run(trained):
 
 @SLOW
 def test_chunk_is_compiled_once_across_calls(trained):
+    # Two calls suffice: the first gets init's carry, every later one the chunk's own output
+    # (a weak type, dtype or sharding that differs between the two would retrace the second).
     chunks = trained.steps // trained.trainer.schedule.steps_per_chunk
-    assert chunks >= 4
+    assert chunks >= 2
     assert sum("chunk" in name for name in LOWERED_DURING_TRAINING) == 1, LOWERED_DURING_TRAINING
 
 
