@@ -152,3 +152,20 @@ def test_saved_config_with_unknown_key_is_rejected(tmp_path):
 def test_matmul_dtype_is_validated():
     with pytest.raises(config.ConfigError, match="model.matmul_dtype must be float32 or bfloat16, got 'float16'"):
         config.validate(config.load(["preset=tiny", "matmul_dtype=float16"]))
+
+
+def test_readme_states_the_default_job():
+    """The README's sentence on `gem-mjx train` without arguments names the defaults a GPU
+    job gets; a change of default must change the sentence too."""
+    import re
+    from pathlib import Path
+
+    readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
+    found = re.search(r"Without arguments it is the full-size job: GEM-MPC, (\S+) parameters, `([\w-]+)`, "
+                      r"(\d+) envs, (\d+)M steps, (\w+) matmuls", readme)
+    assert found, "README no longer states the default job in the expected sentence"
+    size, task, num_envs, million_steps, dtype = found.groups()
+    cfg = config.load([])
+    assert (cfg.train.algo, cfg.model.size, cfg.env.task) == ("gem", size, task)
+    assert (cfg.env.num_envs, cfg.train.steps, cfg.model.matmul_dtype) == (int(num_envs), int(million_steps) * 10**6,
+                                                                           dtype)
