@@ -1,5 +1,7 @@
 import dataclasses
 import hashlib
+import re
+from pathlib import Path
 
 import pytest
 
@@ -157,9 +159,6 @@ def test_matmul_dtype_is_validated():
 def test_readme_states_the_default_job():
     """The README's sentence on `gem-mjx train` without arguments names the defaults a GPU
     job gets; a change of default must change the sentence too."""
-    import re
-    from pathlib import Path
-
     readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
     found = re.search(r"Without arguments it is the full-size job: GEM-MPC, (\S+) parameters, `([\w-]+)`, "
                       r"(\d+) envs, (\d+)M steps, (\w+) matmuls", readme)
