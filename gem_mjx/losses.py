@@ -128,6 +128,10 @@ def world_model_loss(model: WorldModel, params, target_qs, batch: Batch, key, *,
         suffix = "" if role == "s" else f"_{role}"
         metrics[f"loss/value{suffix}"] = value_loss
         metrics[f"value/td_target{suffix}"] = masked_mean(td[g], batch.mask)
+        # Q at the replay's own actions beside value/q (at pi_s's): a gap between them is the
+        # actor exploiting Q's errors, not the data's return.
+        q_data = jnp.mean(gm.two_hot_inv(jax.lax.stop_gradient(q_logits[g]), c.num_bins, c.vmin, c.vmax), axis=0)
+        metrics[f"value/q_data{suffix}"] = masked_mean(q_data, batch.mask)
     total = consistency_coef * consistency + reward_coef * reward_loss + value_coef * value_total
     if model.termination:
         # Predicted from the rollout's own latents z_1..z_H (not detached), as TD-MPC2 does.

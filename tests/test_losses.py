@@ -1,10 +1,10 @@
 """The losses (losses.py, and agent.py's mapping of the config onto them), each against a direct
 float64 reference on random inputs: the soft TD targets (eq:pompc_regQ_update, and TD-MPC2's
 min over two target heads as its zero-log-ratio case), target Qs without dropout, the world
-model loss (rho weighting, masks, two Q ensembles' value weight, termination BCE), the
-running Q scale, pi_s's entropy-regularized loss, the KLs to stored plans (forward, reverse,
-the planner-to-pre-squash map, bounded at the action bounds) and the ungated distillation
-losses."""
+model loss (rho weighting, masks, two Q ensembles' value weight, Q at the replay's actions,
+termination BCE), the running Q scale, pi_s's entropy-regularized loss, the KLs to stored plans
+(forward, reverse, the planner-to-pre-squash map, bounded at the action bounds) and the ungated
+distillation losses."""
 
 import dataclasses
 import functools
@@ -173,6 +173,19 @@ def test_two_q_ensembles_share_tdmpc2s_value_weight(gem_term):
             + o.value_coef * 0.5 * (m["loss/value"] + m["loss/value_bc"]) + o.termination_coef * m["loss/termination"])
     assert float(total) == pytest.approx(float(want), rel=1e-6)
     assert float(m["loss/termination"]) > 0
+
+
+def test_q_at_the_replay_actions_is_the_mean_of_every_head_on_the_rollout_latents(gem_term):
+    cfg, model, state = gem_term
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, dropout=0.0))
+    model = dataclasses.replace(model, cfg=cfg.model)
+    batch = random_batch(cfg, np.random.default_rng(5))
+    _, (zs, m) = _world_model_loss(model, state.params, state, batch, jax.random.PRNGKey(5), cfg, 0.95)
+    mask = np.asarray(batch.mask, np.float64)
+    for role, name in (("s", "value/q_data"), ("bc", "value/q_data_bc")):
+        heads = np_heads(model, state.params, zs[:-1], batch.action, np.arange(cfg.model.num_q), role)
+        want = (heads.mean(0) * mask).sum() / mask.sum()
+        assert float(m[name]) == pytest.approx(want, rel=1e-5, abs=1e-6)
 
 
 def test_termination_loss_is_the_masked_binary_cross_entropy():
