@@ -58,8 +58,12 @@ _CACHE = {}
 DMC_TASKS = [n for n in envs.names() if n.split("-")[0] not in ("h1", "h1hand")]
 
 
-# The humanoid's rollouts compile for about a minute each: outside the fast loop.
-@pytest.fixture(params=[pytest.param(t, marks=pytest.mark.slow) if t.startswith("humanoid") else t for t in DMC_TASKS],
+# The humanoid's rollouts compile for about a minute each, cartpole's for 40 s: outside the fast
+# loop but for cartpole-balance and pendulum-swingup (cartpole-swingup is the same model).
+_FAST_TASKS = ("cartpole-balance", "pendulum-swingup")
+
+
+@pytest.fixture(params=[t if t in _FAST_TASKS else pytest.param(t, marks=pytest.mark.slow) for t in DMC_TASKS],
                 scope="session")
 def rollout(request):
     if request.param not in _CACHE:
