@@ -128,9 +128,9 @@ def world_model_loss(model: WorldModel, params, target_qs, batch: Batch, key, *,
         suffix = "" if role == "s" else f"_{role}"
         metrics[f"loss/value{suffix}"] = value_loss
         metrics[f"value/td_target{suffix}"] = masked_mean(td[g], batch.mask)
-        # Q at the replay's own actions beside value/q (at pi_s's): a gap between them is the
-        # actor exploiting Q's errors, not the data's return.
-        q_data = jnp.mean(gm.two_hot_inv(jax.lax.stop_gradient(q_logits[g]), c.num_bins, c.vmin, c.vmax), axis=0)
+        # Q at the replay's own actions, beside value/q (at pi_s's): a gap between the two is an
+        # actor exploiting Q at the state in hand; no gap but a high Q is bias the bootstrap carries.
+        q_data = jnp.mean(gm.two_hot_inv(q_logits[g], c.num_bins, c.vmin, c.vmax), axis=0)
         metrics[f"value/q_data{suffix}"] = masked_mean(q_data, batch.mask)
     total = consistency_coef * consistency + reward_coef * reward_loss + value_coef * value_total
     if model.termination:
