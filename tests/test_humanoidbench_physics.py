@@ -1,7 +1,6 @@
 """HumanoidBench tasks compiled: all 28 reset and step under jit + vmap; 1000-step rollouts.
 
-The tasks compile in subprocesses (tests/helpers/humanoidbench_run.py), two at a time and at
-XLA's lowest CPU optimization level: compiling MJX physics dominates, running it is cheap.
+The tasks compile in subprocesses (tests/helpers/humanoidbench_run.py), two at a time.
 """
 
 import json
@@ -25,13 +24,16 @@ OBS = {"h1hand": 151, "h1": 51}
 EXTRA_OBS = {"reach": 6, "sit_hard": 13, "balance_simple": 13, "balance_hard": 26}
 
 
-# XLA's lowest CPU optimization level, and LLVM without its expensive passes: h1hand-maze
-# compiles in 55 s instead of 73 (2-core CPU, 2026-12-18); these programs run 2 or 1000 steps.
+# XLA's lowest CPU optimization level, and LLVM without its expensive passes, for the tasks'
+# 2-step smoke runs: h1hand-maze compiles in 55 s instead of 73 (2-core CPU, 2026-12-18). The
+# 1000-step rollouts keep the default level, at which they run fast enough to make up for the
+# longer compile: 65 s instead of 131 on an empty cache, 38 instead of 114 on a full one.
 FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
 
 def _run(args: list[str]) -> list[dict]:
-    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE).strip()}
+    flags = os.environ.get("XLA_FLAGS", "") + (" " + FAST_COMPILE if args[0] == "smoke" else "")
+    env = {**os.environ, "XLA_FLAGS": flags.strip()}
     done = subprocess.run([sys.executable, str(HELPER), *args], capture_output=True, text=True, env=env, timeout=1800)
     assert done.returncode == 0, f"{args[:2]} failed:\n{done.stderr[-3000:]}"
     return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
@@ -39,8 +41,9 @@ def _run(args: list[str]) -> list[dict]:
 
 @pytest.fixture(scope="session")
 def results():
-    # Two workers: the 1000-step rollouts and the smaller half of the tasks share one.
-    jobs = [["rollout", "h1hand-walk"], ["smoke", *TASKS[:16]], ["smoke", *TASKS[16:]]]
+    # Two workers, each with every other task (an h1hand task compiles in about twice an h1
+    # task's time); the one that starts with the 1000-step rollouts takes the second half.
+    jobs = [["rollout", "h1hand-walk"], ["smoke", *TASKS[0::2]], ["smoke", *TASKS[1::2]]]
     with ThreadPoolExecutor(max_workers=2) as pool:
         outputs = list(pool.map(_run, jobs))
     smoke = {r["task"]: r for out in outputs[1:] for r in out}

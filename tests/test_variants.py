@@ -1,13 +1,13 @@
 """Every algorithm variant trains briefly on CPU; structure of the ablations (GEM-MPC issue).
 
 Each of the eight configs trains ``preset=cpu`` on cartpole-swingup for 400 steps (200 of
-them with updates) in a subprocess (tests/helpers/variant_run.py). Two run at a time, and
-with XLA's lowest CPU optimization level: these runs are short, so compiling dominates.
+them with updates) in a subprocess (tests/helpers/variant_run.py), two at a time. XLA's
+default CPU optimization: its lowest level compiles gem in 143 s instead of 112 but runs it
+so much slower that a cached rerun takes 99 s instead of 47 (2-core CPU, 2026-12-18).
 """
 
 import json
 import math
-import os
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -25,8 +25,7 @@ HELPER = Path(__file__).parent / "helpers" / "variant_run.py"
 
 
 def _run(algo: str) -> dict:
-    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()}
-    done = subprocess.run([sys.executable, str(HELPER), algo], capture_output=True, text=True, env=env, timeout=1200)
+    done = subprocess.run([sys.executable, str(HELPER), algo], capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, f"{algo} failed:\n{done.stderr[-3000:]}"
     return json.loads(done.stdout.strip().splitlines()[-1])
 

@@ -1,7 +1,7 @@
 """Compile and run HumanoidBench tasks on CPU; print one JSON line per task (for tests).
 
 Run as a subprocess by tests/test_humanoidbench_physics.py, so that two processes compile
-at once at XLA's lowest CPU optimization level:
+at once (the XLA flags are that test's choice):
 
     python tests/helpers/humanoidbench_run.py smoke h1hand-walk h1-pole ...
     python tests/helpers/humanoidbench_run.py rollout h1hand-walk

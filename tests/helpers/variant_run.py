@@ -1,7 +1,6 @@
 """Train one algorithm variant briefly on CPU and print what the tests inspect, as JSON.
 
-Run as a subprocess by tests/test_variants.py (so that several variants compile at once and
-XLA's faster, lower-optimization CPU compile can be used for these short runs):
+Run as a subprocess by tests/test_variants.py, so that two variants compile at once:
 
     python tests/helpers/variant_run.py ALGO [key=value ...]
 """
