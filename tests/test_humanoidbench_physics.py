@@ -41,8 +41,8 @@ def _run(args: list[str]) -> list[dict]:
 
 @pytest.fixture(scope="session")
 def results():
-    # Two workers, each with every other task (an h1hand task compiles in about twice an h1
-    # task's time); the one that starts with the 1000-step rollouts takes the second half.
+    # Two workers, each with every other task, so that each gets 7 of the h1hand tasks (which
+    # compile in about twice an h1 task's time); the rollouts' worker takes the second list.
     jobs = [["rollout", "h1hand-walk"], ["smoke", *TASKS[0::2]], ["smoke", *TASKS[1::2]]]
     with ThreadPoolExecutor(max_workers=2) as pool:
         outputs = list(pool.map(_run, jobs))

@@ -2,8 +2,8 @@
 
 Each of the eight configs trains ``preset=cpu`` on cartpole-swingup for 400 steps (200 of
 them with updates) in a subprocess (tests/helpers/variant_run.py), two at a time. XLA's
-default CPU optimization: its lowest level compiles gem in 143 s instead of 112 but runs it
-so much slower that a cached rerun takes 99 s instead of 47 (2-core CPU, 2026-12-18).
+default CPU optimization: at its lowest level, whose code runs slowly, gem's run took 143 s
+instead of 112 on an empty cache and 99 s instead of 47 on a full one (2-core CPU, 2026-12-18).
 """
 
 import json
