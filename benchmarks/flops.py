@@ -4,8 +4,8 @@
     PYTHONPATH=$PWD python benchmarks/flops.py task=h1hand-walk size=5M num_envs=16
 
 Prints one row per algo and the compute floor of a plan and an update at the matmul rates
-given as RATES (TFLOP/s, default the H100 rates of the performance issue: 17 latency-bound
-at 512 rows, 117 fp32 at 65536 rows).
+given as RATES (TFLOP/s; default the H100's float32 rates of `gem-mjx bench hardware` in
+PERFORMANCE.md: 18.3 at 512 rows, latency-bound, and 226 at 65536 rows).
 """
 
 import os
@@ -19,7 +19,7 @@ ALGOS = ("tdmpc2", "pompc", "gem_no_gpd", "gem", "bmpc", "pompc_lr")
 
 
 def main(args):
-    rates = [float(r) for r in os.environ.get("RATES", "17 117").split()]
+    rates = [float(r) for r in os.environ.get("RATES", "18.3 226").split()]
     print("| algo | plan GFLOP (num_envs envs) | update GFLOP | " + " | ".join(
         f"floor ms plan / update @ {r:g} TFLOP/s" for r in rates) + " |")
     for algo in ALGOS:

@@ -44,9 +44,10 @@ def gem_term():
     return tiny_agent("algo=gem", "model.termination=true")
 
 
-# The files that take longest on a cold cache (2-core CPU, 2026-12-18: test_train about 16
-# minutes, test_checkpoints 10, test_humanoidbench_physics 9, the others 6 or less) start
-# first, so that the two workers (pyproject.toml's addopts) do not end on one long file.
+# The files that take longest on a cold cache start first, so that the two workers
+# (pyproject.toml's addopts) do not end on one long file. Their longest fixtures, cold, on the
+# 2-core CPU (2026-12-18): HumanoidBench physics 19 minutes, test_train's two training runs 17,
+# the variants 13, checkpoints 6, sweeps 5, recordings 4.
 _LONGEST_FIRST = ("test_train.py", "test_checkpoints.py", "test_humanoidbench_physics.py", "test_variants.py",
                   "test_sweeps.py", "test_recordings.py", "test_envs.py")
 
