@@ -1,14 +1,16 @@
 """Compare two runs' metrics.jsonl record by record (seed, step): how many values are equal
 bit for bit, and the largest relative difference of the rest. Timing fields are skipped.
 
-    python benchmarks/compare_metrics.py A/metrics.jsonl B/metrics.jsonl
+    PYTHONPATH=$PWD python benchmarks/compare_metrics.py A/metrics.jsonl B/metrics.jsonl
 """
 
 import json
 import math
 import sys
 
-SKIP = {"wall_s", "compile_s", "peak_memory_bytes", "peak_memory_of"}
+from gem_mjx.host.run_dir import TIMING_KEYS
+
+SKIP = set(TIMING_KEYS)
 
 
 def load(path):

@@ -8,6 +8,8 @@
 #   bash benchmarks/gpu.sh run CMD [ARG ...]   any command with the same environment and a log
 #   bash benchmarks/gpu.sh learn-start RUNS    start training runs as detached processes
 #   bash benchmarks/gpu.sh learn-wait          wait for them; copy their results under $OUT
+#   bash benchmarks/gpu.sh start SUB [ARG ...]  run `gpu.sh SUB ARG ...` as a detached process
+#   bash benchmarks/gpu.sh wait [SECONDS]       wait for it; copy its logs under $OUT
 #
 # Installation: on a machine without access to a package index, .whl/ holds the wheels the
 # machine lacks (mujoco==3.17.0, mujoco-mjx==3.17.0, brax==0.14.2, trimesh, jaxopt, fetched
@@ -22,6 +24,9 @@
 # another in the file's order, with JAX's compilation cache in /tmp/jax_cache; the log is
 # $OUT/matrix_NAME.log and ends with every line's table row. HARDWARE= (empty) skips
 # `gem-mjx bench hardware`. tests/test_bench.py checks that every line is a valid command.
+# PRECOMPILE=N first compiles every line's training chunk (`compile_only=true`) in N processes
+# at once into the cache, then times the lines one after another: the compiles run on the CPU
+# (and autotune on the GPU), so they never overlap a timed line.
 #
 # env: TASKS (default humanoid-walk) x NUM_ENVS (default "16 256 4096"), STEPS agent steps per
 # timed call (default 50), 5 repeats, then humanoid-walk without the per-step fresh reset at
@@ -35,6 +40,11 @@
 # Each run is `gem-mjx train ARGS run_dir=/tmp/gem_runs/NAME progress=false`, started with
 # setsid so that it outlives this command, its output in /tmp/gem_runs/NAME.log. The runs share
 # the GPU (no memory preallocation).
+#
+# start SUB ARGS: for a sequence longer than one device call (the machine stays warm between
+# calls): `gpu.sh SUB ARGS` with setsid, OUT=/tmp/detached; wait [SECONDS] (default 540) waits
+# while it runs, then copies /tmp/detached/* and its output to $OUT, e.g.
+#   PRECOMPILE=10 bash benchmarks/gpu.sh start matrix h1hand_walk_speed; bash benchmarks/gpu.sh wait 500
 #
 # learn-wait [SECONDS] (or WAIT, default 540): wait at most that long while any run started by
 # learn-start is still training, then copy each run's metrics.jsonl, summary.json, config.yaml
@@ -72,6 +82,16 @@ matrix() {
   local lines
   lines=$(grep -v '^\s*#' "$file" | grep -v '^\s*$')
   [ -n "${HARDWARE-1}" ] && python3 -m gem_mjx.cli bench hardware 2>&1 | tee -a "$log" | grep -E "row|rror"
+  if [ -n "${PRECOMPILE:-}" ]; then
+    echo "=== compiling every line, $PRECOMPILE at a time" | tee -a "$log"
+    local start=$SECONDS
+    # shellcheck disable=SC2016  # $1, $2 expand in the inner shell
+    sed 's/^ *//' <<< "$lines" | tr '\n' '\0' | XLA_PYTHON_CLIENT_PREALLOCATE=false xargs -0 -P "$PRECOMPILE" -I{} \
+      bash -c 'IFS="|" read -r label envs args <<< "$1"; label=${label// /};
+               env $envs python3 -m gem_mjx.cli bench train $args compile_only=true 2>&1 | tail -1 | sed "s/^/[$label] /"' _ {} \
+      | tee -a "$log"
+    echo "compiled every line in $(( SECONDS - start )) s" | tee -a "$log"
+  fi
   while IFS='|' read -r label envs args; do
     [ -n "$label" ] || continue  # an empty matrix
     echo "=== $label" | tee -a "$log"
@@ -79,7 +99,7 @@ matrix() {
     start=$(date +%s)
     # shellcheck disable=SC2086  # ENV and the arguments are word lists
     env $envs python3 -m gem_mjx.cli bench train $args 2>&1 \
-      | sed "s/^/[$label] /" | tee -a "$log" | grep -E "markdown row|stages row|rror"
+      | sed "s/^/[$label] /" | tee -a "$log" | grep -E "markdown row|stages row|compile:|rror"
     echo "[$label] wall $(( $(date +%s) - start )) s" | tee -a "$log"
   done <<< "$lines"
   echo "--- rows"; grep -E "row:|wall" "$log"
@@ -126,6 +146,25 @@ learn_start() {
   done
 }
 
+start_detached() {
+  [ $# -gt 0 ] || { echo "usage: gpu.sh start SUBCOMMAND [ARG ...]" >&2; exit 2; }
+  ensure_installed
+  rm -rf /tmp/detached; mkdir -p /tmp/detached
+  setsid nohup env OUT=/tmp/detached bash "$0" "$@" > /tmp/detached/output.log 2>&1 < /dev/null &
+  echo $! > /tmp/detached.pid
+  echo "started gpu.sh $* (pid $(cat /tmp/detached.pid)); output in /tmp/detached/output.log"
+}
+
+wait_detached() {
+  [ -f /tmp/detached.pid ] || { echo "nothing started: run gpu.sh start first" >&2; exit 2; }
+  local end pid
+  end=$(( $(date +%s) + ${1:-540} )); pid=$(cat /tmp/detached.pid)
+  while [ "$(date +%s)" -lt "$end" ] && kill -0 "$pid" 2> /dev/null; do sleep 5; done
+  cp /tmp/detached/* "$OUT"/
+  tail -25 /tmp/detached/output.log
+  if kill -0 "$pid" 2> /dev/null; then echo "still running"; else echo "finished"; fi
+}
+
 learn_wait() {
   local end
   end=$(( $(date +%s) + ${1:-${WAIT:-540}} ))
@@ -151,7 +190,9 @@ case "$command" in
   run) run_logged "$@" ;;
   learn-start) learn_start "$@" ;;
   learn-wait) learn_wait "$@" ;;
+  start) start_detached "$@" ;;
+  wait) wait_detached "$@" ;;
   *)
-    echo "usage: bash benchmarks/gpu.sh install | matrix NAME | env | run CMD [ARG ...] | learn-start RUNS | learn-wait [SECONDS]" >&2
+    echo "usage: bash benchmarks/gpu.sh install | matrix NAME | env | run CMD [ARG ...] | learn-start RUNS | learn-wait [SECONDS] | start SUB [ARG ...] | wait [SECONDS]" >&2
     exit 2 ;;
 esac

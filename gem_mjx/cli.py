@@ -181,6 +181,7 @@ def _bench_train(args) -> int:
     _print_rows(f"gem-mjx bench train on {r.device}", header, row)
     print(f"({r.steps_per_chunk} agent steps and {r.updates_per_chunk} updates per seed per chunk, median of"
           f" {chunks} chunks after 2 warm-up chunks; ms/update includes planning and physics)")
+    print(f"compile: {r.lower_s:.1f} s tracing and lowering, {r.compile_s - r.lower_s:.1f} s XLA (or the cache)")
     print("markdown row:", r.markdown_row())
     if r.stages is not None:
         st = r.stages

@@ -61,6 +61,8 @@ class Trainer:
     init: Callable[[int], TrainCarry]  # base seed -> carry on device (seed axis sharded)
     chunk: Callable[[TrainCarry], tuple[TrainCarry, dict]]  # jitted, carry donated
     evaluate: Callable[[TrainCarry, Any], jax.Array]  # jitted: (carry, eval index) -> float[S] mean return
+    # (carry or its ShapeDtypeStructs, with shardings) -> ``evaluate`` compiled ahead of time for such carries
+    compile_evaluate: Callable[[TrainCarry], Callable[[TrainCarry, Any], jax.Array]]
     carry_shapes: Callable[..., TrainCarry]  # (replay_rows=...) -> the carry's shapes and dtypes, nothing allocated
     # The scan step's stages as per-seed functions, for timing each alone (gem-mjx bench train stages=true):
     # "act" (agent, obs, prev_means, key) -> plan; "env_step" (env_state, action) -> env_state;
@@ -325,10 +327,16 @@ def make_train(cfg: Config, env) -> Trainer:
         return health_causes_of(metrics)
 
     evaluate = jax.jit(on_mesh(jax.vmap(seed.evaluate, in_axes=(0, None)), (seeds_spec, P()), seeds_spec))
+
+    def compile_evaluate(carry_like: TrainCarry):
+        compiled = evaluate.lower(carry_like.seeds, jax.ShapeDtypeStruct((), jnp.int32)).compile()
+        return lambda carry, index: compiled(carry.seeds, jnp.int32(index))
+
     return Trainer(
         cfg=cfg, env=env, model=model, discount=discount, schedule=schedule, mesh=mesh, health_causes=health_causes,
         init=init, chunk=jax.jit(on_mesh(chunk, (carry_spec,), (carry_spec, seeds_spec)), donate_argnums=0),
-        evaluate=lambda carry, index: evaluate(carry.seeds, jnp.int32(index)), carry_shapes=carry_shapes,
+        evaluate=lambda carry, index: evaluate(carry.seeds, jnp.int32(index)), compile_evaluate=compile_evaluate,
+        carry_shapes=carry_shapes,
         stages={
             "act": lambda agent, obs, prev_means, key: seed.act(agent, obs, prev_means, jnp.zeros(obs.shape[0], bool),
                                                                 key),

@@ -18,6 +18,7 @@ import pytest
 
 from gem_mjx import cli, config
 from gem_mjx.host import checkpoint, loop
+from gem_mjx.host import run_dir as run_dir_lib
 
 # Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
 pytestmark = pytest.mark.slow
@@ -46,7 +47,7 @@ def _records(run_dir: Path) -> list[dict]:
     out = []
     for line in (run_dir / "metrics.jsonl").read_text().splitlines():
         record = json.loads(line)
-        for key in ("wall_s", "compile_s", "peak_memory_bytes", "peak_memory_of"):
+        for key in run_dir_lib.TIMING_KEYS:
             record.pop(key, None)
         out.append(record)
     return out
@@ -241,8 +242,15 @@ def test_nonfinite_env_is_reset_counted_and_kept_out_of_the_replay(tmp_path):
 
 
 def test_first_chunk_compile_time_and_peak_memory_are_logged(runs):
-    first = json.loads((runs["through"] / "metrics.jsonl").read_text().splitlines()[0])
-    assert first["compile_s"] > 0 and first["peak_memory_bytes"] > 10**6
+    records = [json.loads(line) for line in (runs["through"] / "metrics.jsonl").read_text().splitlines()]
+    records = [r for r in records if r["step"] <= 1000]  # the first process's (a test resumes the run to 1100)
+    assert records[0]["compile_s"] > 0 and records[0]["peak_memory_bytes"] > 10**6
+    # The evaluation program compiled in the background: its time and the first evaluation's wait
+    # for it are logged once per seed, at the first evaluation.
+    evaluated = [r for r in records if "eval/return" in r]
+    logged = [r for r in records if "eval_compile_s" in r]
+    assert logged == [r for r in evaluated if r["step"] == evaluated[0]["step"]] and len(logged) == 2
+    assert all(r["eval_compile_s"] > 0 and 0 <= r["eval_compile_wait_s"] <= r["eval_compile_s"] for r in logged)
 
 
 def test_record_plays_the_latest_checkpoint_of_each_seed(runs, tmp_path):

@@ -18,6 +18,7 @@ import pytest
 
 from gem_mjx import config, train
 from gem_mjx.host import loop, resources
+from gem_mjx.host import run_dir as run_dir_lib
 
 # Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
 pytestmark = pytest.mark.slow
@@ -55,7 +56,7 @@ def _records(result) -> dict[int, list[dict]]:
     by_seed: dict[int, list[dict]] = {}
     for line in (Path(result["run_dir"]) / "metrics.jsonl").read_text().splitlines():
         record = json.loads(line)
-        for key in ("wall_s", "compile_s", "peak_memory_bytes", "peak_memory_of"):  # timings and memory, not results
+        for key in run_dir_lib.TIMING_KEYS:  # timings and memory, not results
             record.pop(key, None)
         by_seed.setdefault(record["seed"], []).append(record)
     return by_seed

@@ -147,12 +147,13 @@ class TrainBenchResult:
     model_size: str
     utd: float
     device: str
-    compile_s: float
+    compile_s: float  # tracing, lowering and XLA's compile of the chunk (or loading it from the cache)
     chunk_s: float  # median wall time of one steady-state chunk
     steps_per_chunk: int  # agent steps per seed
     updates_per_chunk: int  # gradient updates per seed
     peak_memory_gib: float = float("nan")  # device peak (host process peak on CPU) after the timed chunks
     stages: "StageTimes | None" = None
+    lower_s: float = float("nan")  # the part of compile_s spent in Python: tracing and lowering to HLO
 
     @property
     def env_steps_per_s(self) -> float:
@@ -210,7 +211,9 @@ def bench_train(cfg, chunks: int = 3, stages: bool = False, compile_only: bool =
     trainer = make_train(cfg, env)
     carry = trainer.init(cfg.train.seed)
     start = time.perf_counter()
-    compiled = trainer.chunk.lower(carry).compile()
+    lowered = trainer.chunk.lower(carry)
+    lower_s = time.perf_counter() - start
+    compiled = lowered.compile()
     compile_s = time.perf_counter() - start
     if compile_only:
         return compile_s
@@ -232,7 +235,7 @@ def bench_train(cfg, chunks: int = 3, stages: bool = False, compile_only: bool =
         model_size=cfg.model.size, utd=cfg.train.utd, device=device_name(), compile_s=compile_s,
         chunk_s=chunk_s, steps_per_chunk=trainer.schedule.steps_per_chunk,
         updates_per_chunk=trainer.schedule.updates_per_step * trainer.schedule.scan_steps,
-        peak_memory_gib=peak_gib, stages=stage_times,
+        peak_memory_gib=peak_gib, stages=stage_times, lower_s=lower_s,
     )
 
 

@@ -11,6 +11,7 @@ aborts. Memory and disk are checked before anything is written
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import shutil
 import signal
@@ -138,6 +139,8 @@ class _Job:
         self.stopped = self.failed = False
         self.estimated = False  # the steady-state rate was reported
         self.recorder = None
+        self.evaluator: concurrent.futures.Future | None = None  # (compiled evaluate, compile seconds)
+        self.compiled_evaluate = None  # the evaluator's result, once the first evaluation waited for it
 
     def start(self, prepare_carry=None) -> None:
         self.carry = self.trainer.init(self.cfg.train.seed)
@@ -173,6 +176,7 @@ class _Job:
         for index in range(first_index, self.chunks):
             extra = None
             if compiled is None:  # the first chunk of this process: compile, then log its cost
+                self.compile_evaluate_in_background()
                 compile_start = time.perf_counter()
                 compiled = self.trainer.chunk.lower(self.carry).compile()
                 extra = {"compile_s": round(time.perf_counter() - compile_start, 3)}
@@ -195,6 +199,20 @@ class _Job:
                 self.stopped = True
                 break
 
+    def compile_evaluate_in_background(self) -> None:
+        """Compile the evaluation program in a thread (XLA releases the GIL), so that it
+        overlaps the chunk's compile and the first chunks instead of delaying the first
+        evaluation (88 s on an H200 for the 5M h1hand job)."""
+        shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), self.carry)
+
+        def compile_evaluate():
+            start = time.perf_counter()
+            return self.trainer.compile_evaluate(shapes), time.perf_counter() - start
+
+        pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile-evaluate")
+        self.evaluator = pool.submit(compile_evaluate)
+        pool.shutdown(wait=False)
+
     def note_frozen(self, summary) -> None:
         cfg = self.cfg
         for seed in map(int, np.flatnonzero(summary["health/frozen"])):
@@ -211,7 +229,12 @@ class _Job:
         self.eval_returns = None
         if self.step >= self.next_eval or index == self.chunks - 1:
             self.evaluations += 1
-            self.eval_returns = np.asarray(jax.device_get(self.trainer.evaluate(self.carry, self.evaluations - 1)))
+            if self.compiled_evaluate is None:  # the first evaluation of this process
+                wait_start = time.perf_counter()
+                self.compiled_evaluate, compile_s = self.evaluator.result()  # re-raises the compile's error
+                extra = {**(extra or {}), "eval_compile_s": round(compile_s, 3),
+                         "eval_compile_wait_s": round(time.perf_counter() - wait_start, 3)}
+            self.eval_returns = np.asarray(jax.device_get(self.compiled_evaluate(self.carry, self.evaluations - 1)))
             self.last_eval = float(np.mean(self.eval_returns))
             while self.next_eval <= self.step:
                 self.next_eval += cfg.train.eval_every

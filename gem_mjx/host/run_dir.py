@@ -82,11 +82,17 @@ def json_float(value) -> float | None:
     return value if math.isfinite(value) else None
 
 
+# Keys of a metrics record that time the run or measure its memory (they differ between two
+# runs of the same job): the first chunk's and the evaluation program's compile, memory peaks.
+TIMING_KEYS = ("wall_s", "compile_s", "eval_compile_s", "eval_compile_wait_s", "peak_memory_bytes", "peak_memory_of")
+
+
 def seed_records(cfg: Config, step: int, wall: float, summary: dict | None, eval_returns, frozen: dict,
                  extra: dict | None = None) -> list[dict]:
     """The ``metrics.jsonl`` records of one log point, one per seed: the chunk's ``summary``
     (``[seeds]`` arrays; ``health/*`` keys are not logged), the evaluation returns if one ran,
-    ``extra`` keys (the first chunk's compile time and peak memory) and each frozen seed's
+    ``extra`` keys (the first chunk's compile time and peak memory, the evaluation program's compile
+    time and how long the first evaluation waited for it) and each frozen seed's
     freeze (``frozen``: seed index -> {"step", "cause"})."""
     records = []
     for seed in range(cfg.train.seeds):

@@ -15,12 +15,13 @@ from pathlib import Path
 
 from gem_mjx import config
 from gem_mjx.host import loop
+from gem_mjx.host import run_dir as run_dir_lib
 from tests.test_train import TRAIN_ARGS
 
 LEFT_OUT = ("pi/entropy", "pi/scaled_entropy", "pi/log_std")
 # Logged only because this short run ends at its first log point (the 2000-step job's first
 # record has none of them): its final evaluation, compile time and memory.
-END_OF_RUN = ("eval/return", "compile_s", "peak_memory_bytes", "peak_memory_of", "wall_s")
+END_OF_RUN = ("eval/return", *run_dir_lib.TIMING_KEYS)
 
 
 def first_log_point() -> list[dict]:
