@@ -60,6 +60,12 @@ class Env(abc.ABC):
     def step(self, state: State, action: jax.Array) -> State:
         """Advance one agent step."""
 
+    def reset_for_step(self, key: jax.Array) -> State:
+        """:meth:`reset` for a state that only feeds the next :meth:`step` (the training
+        auto-reset draws one every step): what that step recomputes may be left uncomputed,
+        while the observation and everything the step reads equal :meth:`reset`'s."""
+        return self.reset(key)
+
     @functools.cached_property
     def observation_size(self) -> int:
         """Size of the last axis of ``obs``, found by tracing ``reset`` abstractly (once per
@@ -194,6 +200,11 @@ class MjxEnv(Env):
         """Random initial physics state and task info: after ``mjx.forward``, or after
         ``mjx.kinematics`` alone where the observation needs no forces or contacts."""
 
+    def _reset_data_for_step(self, key: jax.Array) -> tuple[mjx.Data, dict[str, Any]]:
+        """:meth:`_reset_data` for :meth:`reset_for_step`: the same ``qpos``, ``qvel`` and
+        info, derived quantities optional (``mjx.step`` recomputes them all)."""
+        return self._reset_data(key)
+
     @abc.abstractmethod
     def _observe(self, data: mjx.Data, info: dict[str, Any]) -> jax.Array:
         """float32[obs_size] observation."""
@@ -224,6 +235,26 @@ class MjxEnv(Env):
         data = mjx.make_data(self._mjx_model)
         return mjx.kinematics(self._mjx_model, data.replace(qpos=qpos.astype(data.qpos.dtype)))
 
+    def make_positions(self, qpos: jax.Array) -> mjx.Data:
+        """Physics data at ``qpos`` (zero velocity) with nothing derived, for a reset that only
+        feeds ``mjx.step``: ``qpos`` as :meth:`make_kinematics` leaves it (its free and ball
+        joints' quaternions normalized alike, bit for bit), without the kinematics' program."""
+        data = mjx.make_data(self._mjx_model)
+        qpos = qpos.astype(data.qpos.dtype)
+        for start in self._quaternion_starts:
+            q = qpos[start:start + 4]
+            n = jnp.linalg.norm(q)
+            qpos = qpos.at[start:start + 4].set(q / (n + 1e-6 * (n == 0.0)))  # mjx.kinematics' normalization
+        return data.replace(qpos=qpos)
+
+    @functools.cached_property
+    def _quaternion_starts(self) -> tuple[int, ...]:
+        """Where each free joint's and ball joint's quaternion starts in ``qpos``."""
+        m = self._mj_model
+        free, ball = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
+        return tuple(int(m.jnt_qposadr[j]) + (3 if m.jnt_type[j] == free else 0)
+                     for j in range(m.njnt) if m.jnt_type[j] in (free, ball))
+
     def physics_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
         """``n_substeps`` physics steps at fixed ``ctrl`` (inner ``lax.scan``)."""
         data = data.replace(ctrl=ctrl.astype(data.ctrl.dtype))
@@ -236,7 +267,12 @@ class MjxEnv(Env):
 
     # ------------------------------------------------------------------ contract
     def reset(self, key: jax.Array) -> State:
-        data, info = self._reset_data(key)
+        return self._start(*self._reset_data(key))
+
+    def reset_for_step(self, key: jax.Array) -> State:
+        return self._start(*self._reset_data_for_step(key))
+
+    def _start(self, data: mjx.Data, info: dict[str, Any]) -> State:
         obs = self._observe(data, info).astype(jnp.float32)
         zero_action = jnp.zeros(self.action_size, jnp.float32)
         terms_shape = jax.eval_shape(lambda: self._reward(data, zero_action, info)[1])

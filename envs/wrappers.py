@@ -74,7 +74,12 @@ class EpisodeWrapper(Wrapper):
     """Counts steps, truncates at ``episode_length``, keeps terminated and truncated apart."""
 
     def reset(self, key: jax.Array) -> State:
-        state = self.env.reset(key)
+        return self._begin(self.env.reset(key))
+
+    def reset_for_step(self, key: jax.Array) -> State:
+        return self._begin(self.env.reset_for_step(key))
+
+    def _begin(self, state: State) -> State:
         info = dict(state.info)
         info["steps"] = jnp.zeros((), jnp.int32)
         info["terminated"] = jnp.zeros((), jnp.bool_)
@@ -128,7 +133,7 @@ class AutoResetWrapper(Wrapper):
         inner_info = {k: v for k, v in state.info.items()
                       if k not in ("rng", "final_obs", "final_return", "final_steps", "nonfinite")}
         stepped = self.env.step(state.replace(info=inner_info), action)
-        fresh = self.env.reset(reset_key)
+        fresh = self.env.reset_for_step(reset_key)  # kept only where done, so stepped next
         nonfinite = ~_finite(stepped)
         done = stepped.done | nonfinite
 

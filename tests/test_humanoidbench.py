@@ -373,3 +373,41 @@ def test_maze_follow_term_reaches_zero_at_its_margin():
     follow = tol(ref.v[0] - 2.0, 0, 0, 1.0, "linear", 0.0) * tol(ref.v[1], 0, 0, 1.0, "linear", 0.0)
     assert follow == pytest.approx(0.5, abs=1e-5)
     assert terms["move"] == pytest.approx((5 * follow + 1) / 6, abs=1e-5)
+
+
+# XLA's lowest CPU optimization level, for programs run a few times (as in
+# tests/test_humanoidbench_physics.py): the same numbers on both sides, a shorter compile.
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+
+@pytest.mark.slow
+def test_the_training_auto_reset_leaves_out_the_kinematics_and_changes_no_number():
+    """Every training step draws a fresh episode; with positions alone (no kinematics) it is a
+    far smaller program, and the trajectory is the same bit for bit. h1 balance_hard: beside
+    the robot's, the board's and the pivot's free-joint quaternions are normalized too;
+    episodes of one step, so that every step keeps the fresh state."""
+    name = "h1-balance_hard"
+    fast, full = envs.make(name, episode_length=1), envs.make(name, episode_length=1)
+    full._reset_data_for_step = full._reset_data  # the reference: every reset with kinematics
+    m = fast.mj_model
+    assert fast._quaternion_starts == tuple(m.joint(j).qposadr[0] + 3 for j in
+                                            ("free_base", "free_stand_board", "free_rolling_pivot"))
+    key = jax.random.PRNGKey(4)
+    stablehlo_lines = lambda env: len(jax.jit(env.reset_for_step).lower(key).as_text().splitlines())  # noqa: E731
+    assert stablehlo_lines(fast) < 0.5 * stablehlo_lines(full)
+
+    def trajectory(env):
+        batched = envs.wrap_for_training(env, 2)
+        state = jax.jit(batched.reset).lower(key).compile(FAST_COMPILE)(key)
+        action = jnp.zeros((2, env.action_size))
+        step = jax.jit(batched.step).lower(state, action).compile(FAST_COMPILE)
+        out = []
+        for i in range(2):
+            action = jax.random.uniform(jax.random.PRNGKey(10 + i), (2, env.action_size), minval=-1, maxval=1)
+            state = step(state, action)
+            assert bool(np.all(np.asarray(state.done)))  # each step ends its episode: the fresh state is kept
+            out.append((state.obs, state.reward, state.data.qpos, state.data.qvel, state.info))
+        return out
+
+    for a, b in zip(jax.tree.leaves(trajectory(fast)), jax.tree.leaves(trajectory(full)), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

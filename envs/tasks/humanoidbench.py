@@ -135,12 +135,20 @@ class HumanoidBench(MjxEnv):
 
     # ------------------------------------------------------------------ reset
     def _reset_data(self, key):
+        # Kinematics only: the observation is qpos, qvel (and reach's hand site); the first
+        # step computes forces and contacts. Half the compile of a full forward.
+        return self._fresh_data(key, self.make_kinematics)
+
+    def _reset_data_for_step(self, key):
+        # The training auto-reset, drawn every step: positions alone, since the next step
+        # recomputes everything else (a third less env step program to compile); reach's
+        # observation reads the hand's site, so it keeps the kinematics.
+        return self._fresh_data(key, self.make_kinematics if self.task == "reach" else self.make_positions)
+
+    def _fresh_data(self, key, make_data):
         key_qpos, key_info = jax.random.split(key)
         info = self.initial_info(key_info)
-        # Kinematics only: the observation is qpos, qvel (and reach's hand site); the first
-        # step computes forces and contacts. Half the compile of a full forward, and cheaper
-        # for the auto-reset drawn every training step.
-        data = self.make_kinematics(self.reset_qpos(key_qpos))
+        data = make_data(self.reset_qpos(key_qpos))
         if self.task == "reach":  # the marker shows the goal (rendering only; no contacts)
             data = data.replace(mocap_pos=data.mocap_pos.at[self._goal_mocap].set(info["goal"]))
         return data, info
