@@ -192,8 +192,9 @@ class GatingConfig:
     # true: the gates' Q computes each latent's part of the first layer once for its 1 + N
     # actions (20% fewer update FLOPs for gem at 5M; 5.4% less time per env step on h1hand-walk
     # on an H100, PERFORMANCE.md). Equal up to float rounding, which changes every run's bits;
-    # 8 seeds of the tiny CPU cartpole-balance check learned as well (mean 667, std 106, against
-    # 623, std 55), but it has not been checked at the 5M size on a GPU: off by default.
+    # twice 8 seeds of the tiny CPU cartpole-balance check learned as well (mean 667, std 106,
+    # and 656, std 75, against 623, std 55), but it has not been checked at the 5M size on a
+    # GPU: off by default.
     shared_latent_q: bool = False
 
 
