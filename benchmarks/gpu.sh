@@ -23,7 +23,8 @@
 # variables such as XLA_FLAGS=..., or empty); '#' lines are comments. The lines run one after
 # another in the file's order, with JAX's compilation cache in /tmp/jax_cache; the log is
 # $OUT/matrix_NAME.log and ends with every line's table row. HARDWARE= (empty) skips
-# `gem-mjx bench hardware`. tests/test_bench.py checks that every line is a valid command.
+# `gem-mjx bench hardware`; LINES=K runs only the first K lines. tests/test_bench.py checks
+# that every line is a valid command.
 # PRECOMPILE=N first compiles every line's training chunk (`compile_only=true`) in N processes
 # at once into the cache, then times the lines one after another: the compiles run on the CPU
 # (and autotune on the GPU), so they never overlap a timed line.
@@ -81,6 +82,8 @@ matrix() {
   export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
   local lines
   lines=$(grep -v '^\s*#' "$file" | grep -v '^\s*$')
+  # LINES=K: only the first K lines, e.g. the ones a machine's remaining time allows.
+  [ -n "${LINES:-}" ] && lines=$(head -n "$LINES" <<< "$lines")
   [ -n "${HARDWARE-1}" ] && python3 -m gem_mjx.cli bench hardware 2>&1 | tee -a "$log" | grep -E "row|rror"
   if [ -n "${PRECOMPILE:-}" ]; then
     echo "=== compiling every line, $PRECOMPILE at a time" | tee -a "$log"
