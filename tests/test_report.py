@@ -12,10 +12,14 @@ from gem_mjx.config import ConfigError
 from gem_mjx.host import report
 
 
-def _write_run(path, algo, task, finals, steps=(1000, 2000, 3000), gates=False, frozen=()):
-    """A run dir as `gem-mjx train` writes it: eval returns rising linearly to ``finals``."""
+def _write_run(path, algo, task, finals, steps=(1000, 2000, 3000), gates=False, frozen=(), config=None):
+    """A run dir as `gem-mjx train` writes it: eval returns rising linearly to ``finals``;
+    ``config`` adds sections to its config.yaml."""
     path.mkdir(parents=True)
-    (path / "config.yaml").write_text(yaml.safe_dump({"train": {"algo": algo}, "env": {"task": task}}))
+    sections = {"train": {"algo": algo}, "env": {"task": task}}
+    for section, values in (config or {}).items():
+        sections[section] = {**sections.get(section, {}), **values}
+    (path / "config.yaml").write_text(yaml.safe_dump(sections))
     lines = []
     for i, final in enumerate(finals):
         for j, step in enumerate(steps):
@@ -84,6 +88,35 @@ def test_report_numbers_match_a_direct_computation(tmp_path):
     assert high - low < pooled[1] - pooled[0]
     text = (tmp_path / "report" / "report.md").read_text()
     assert f"{rows['h1hand-walk'].iqm:.1f}" in text and "excluded: reach" in text and "gate_rates.png" in text
+
+
+def test_runs_that_differ_in_a_learning_setting_are_kept_apart_and_labelled(tmp_path):
+    """A lever's check (the same algo and task, one setting changed) gives two rows; run dirs
+    that differ only in seeds, steps, evaluation, logging or checkpoints pool."""
+    default = {"env": {"num_envs": 16}, "model": {"matmul_dtype": "float32"}}
+    fast = {"env": {"num_envs": 64}, "model": {"matmul_dtype": "bfloat16"}}
+    same = {"train": {"seed": 3, "steps": 5000, "eval_every": 500}, "logging": {"run_dir": "/elsewhere"},
+            "checkpoint": {"save_replay": False}}
+    runs = [_write_run(tmp_path / "a", "gem", "cartpole-swingup", [700, 720, 740], config=default),
+            _write_run(tmp_path / "b", "gem", "cartpole-swingup", [760, 780], config={**default, **same}),
+            _write_run(tmp_path / "c", "gem", "cartpole-swingup", [200, 400, 600], config=fast),
+            _write_run(tmp_path / "d", "tdmpc2", "cartpole-swingup", [500, 520], config=default)]
+    out = report.report(runs, out=tmp_path / "r", echo=lambda *_: None)
+    rows = {r.algo: r for r in out["per_task"]}
+    assert set(rows) == {"gem num_envs=16 matmul_dtype=float32", "gem num_envs=64 matmul_dtype=bfloat16",
+                         "tdmpc2"}, set(rows)
+    np.testing.assert_allclose(rows["gem num_envs=16 matmul_dtype=float32"].iqm, _iqm_direct([700, 720, 740, 760, 780]))
+    assert rows["gem num_envs=16 matmul_dtype=float32"].seeds == 5
+    np.testing.assert_allclose(rows["gem num_envs=64 matmul_dtype=bfloat16"].iqm, _iqm_direct([200, 400, 600]))
+    assert {r.algo for r in out["aggregate"]} == set(rows)
+    assert "| gem num_envs=64 matmul_dtype=bfloat16 | cartpole-swingup | 3 |" in (tmp_path / "r" / "report.md").read_text()
+
+
+def test_a_setting_one_config_lacks_counts_as_different(tmp_path):
+    runs = [report.load_run(_write_run(tmp_path / "a", "gem", "t", [1.0], config={"gating": {"shared_latent_q": True}})),
+            report.load_run(_write_run(tmp_path / "b", "gem", "t", [2.0]))]
+    report.label_runs(runs)
+    assert [r.label for r in runs] == ["gem shared_latent_q=True", "gem shared_latent_q=<unset>"]
 
 
 def test_plots_are_written_and_not_blank(tmp_path):

@@ -39,7 +39,7 @@ def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | Non
     for run in runs:
         point, low, high = curve(run.eval_returns)
         ax = axes[run.task]
-        line, = ax.plot(run.eval_steps, point, label=f"{run.algo} ({run.path.name})")
+        line, = ax.plot(run.eval_steps, point, label=f"{run.label} ({run.path.name})")
         ax.fill_between(run.eval_steps, low, high, color=line.get_color(), alpha=0.25)
     for method, curves in (reference or {}).items():
         for task, ax in axes.items():
@@ -52,9 +52,10 @@ def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | Non
                 ax.plot(steps[keep], values[keep], "o--", markersize=3, linewidth=1, label=f"published {method}")
     for task, ax in axes.items():
         ax.set(title=task, xlabel="env steps", ylabel="eval return (IQM, 95% CI)")
-        ax.legend(fontsize=7)
+        # Below the axes: labels with a run's settings are longer than a panel is wide.
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -78,8 +79,9 @@ def plot_gate_rates(runs: list[Run], path: Path) -> Path | None:
                 ax.fill_between(steps, low, high, color=color, alpha=0.2)
     for task, ax in axes.items():
         ax.set(title=task, xlabel="env steps", ylabel="gate pass rate (IQM over seeds)", ylim=(0, 1))
-        ax.legend(fontsize=7)
+        # Below the axes: labels with a run's settings are longer than a panel is wide.
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path

@@ -6,7 +6,9 @@ return, with a 95% percentile bootstrap confidence interval over seeds. Aggregat
 algorithm: the IQM of all its (task, seed) scores with a *stratified* bootstrap CI (seeds
 resampled within each task), over every task except reach ones, whose return range differs
 (the paper does the same). Bootstrap: ``scipy.stats.bootstrap`` (several samples are
-resampled independently: that is the stratification).
+resampled independently: that is the stratification). Run dirs of one algorithm whose configs
+differ in a setting that changes learning are kept apart, each labelled with its values of
+the differing settings (:func:`label_runs`), so that a lever's check reads as two rows.
 
 With ``reference=FILE.json`` (published curves, ``{"source": ..., METHOD: {TASK: {STEP:
 RETURN}}}``, e.g. ``{"source": "TD-MPC2's released DMC curves", "tdmpc2": {"cartpole-swingup":
@@ -37,6 +39,11 @@ from gem_mjx.host.run_dir import read_metrics
 
 CONFIDENCE = 0.95
 RESAMPLES = 2000
+# Config keys that do not change what a run learns: run dirs of one algorithm and task that
+# differ only in these pool their seeds; any other difference keeps them apart (labels).
+BOOKKEEPING_SECTIONS = ("logging", "checkpoint")
+BOOKKEEPING_KEYS = ("env.task", "train.algo", "train.seed", "train.seeds", "train.steps", "train.devices",
+                    "train.eval_every", "train.eval_episodes", "preset")
 
 
 @dataclasses.dataclass
@@ -51,6 +58,11 @@ class Run:
     eval_returns: np.ndarray  # float[S, T]
     frozen: set[int]  # seeds that went non-finite
     gate_rates: dict[str, tuple[np.ndarray, np.ndarray]]  # "bc"/"reg" -> (steps int[G], rates float[S, G])
+    settings: dict[str, object] = dataclasses.field(default_factory=dict)  # "section.key" -> value, bookkeeping left out
+    label: str = ""  # the algorithm, with the settings that set this run apart from its others (label_runs)
+
+    def __post_init__(self):
+        self.label = self.label or self.algo
 
     @property
     def final_returns(self) -> np.ndarray:
@@ -101,7 +113,35 @@ def load_run(path: str | Path) -> Run:
         if steps.size:
             gate_rates[role] = (steps, values)
     frozen = {r["seed"] for r in records if r.get("frozen")}
-    return Run(path, algo, task, seeds, eval_steps, eval_returns, frozen, gate_rates)
+    return Run(path, algo, task, seeds, eval_steps, eval_returns, frozen, gate_rates, learning_settings(cfg))
+
+
+def learning_settings(cfg: dict) -> dict[str, object]:
+    """A config.yaml's settings as ``{"section.key": value}``, without the bookkeeping ones."""
+    flat = {}
+    for section, values in cfg.items():
+        if section in BOOKKEEPING_SECTIONS:
+            continue
+        for key, value in (values.items() if isinstance(values, dict) else [(None, values)]):
+            name = section if key is None else f"{section}.{key}"
+            if name not in BOOKKEEPING_KEYS:
+                flat[name] = value
+    return flat
+
+
+def label_runs(runs: list[Run]) -> None:
+    """Label each run with its algorithm and, where run dirs of that algorithm differ in a
+    setting, that setting's value (e.g. ``gem num_envs=64``), so that they are neither pooled
+    nor drawn as one method. A setting a run's config lacks counts as different."""
+    for algo in {r.algo for r in runs}:
+        members = [r for r in runs if r.algo == algo]
+        names = sorted({k for r in members for k in r.settings})
+        differing = [k for k in names if len({repr(r.settings.get(k, "<unset>")) for r in members}) > 1]
+        leaves = [k.split(".")[-1] for k in differing]
+        for run in members:
+            parts = [f"{leaf if leaves.count(leaf) == 1 else key}={run.settings.get(key, '<unset>')}"
+                     for key, leaf in zip(differing, leaves)]
+            run.label = " ".join([algo, *parts])
 
 
 Reference = dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]  # method -> task key -> (steps, returns)
@@ -209,12 +249,13 @@ HEADER = ["algo", "task", "seeds", "frozen", "env steps", "IQM", "95% CI"]
 
 def summarize(runs: list[Run], exclude: tuple[str, ...] = ("reach",),
               at: int | None = None) -> tuple[list[Row], list[Row]]:
-    """Per-(algo, task) rows (run dirs of the same pair pool their seeds) and per-algo
-    aggregate rows over tasks whose name does not end in one of ``exclude``; each seed
-    scores its last evaluation (at or before env step ``at`` when given)."""
+    """Per-(label, task) rows (run dirs of the same algorithm, settings and task pool their
+    seeds: :func:`label_runs`) and per-label aggregate rows over tasks whose name does not end
+    in one of ``exclude``; each seed scores its last evaluation (at or before env step ``at``
+    when given)."""
     groups: dict[tuple[str, str], list[Run]] = {}
     for run in runs:
-        groups.setdefault((run.algo, run.task), []).append(run)
+        groups.setdefault((run.label, run.task), []).append(run)
     per_task, scores = [], {}
     for (algo, task), members in sorted(groups.items()):
         scored = [r.returns_at(at) for r in members]
@@ -253,6 +294,7 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     if not run_dirs:
         raise ConfigError("report needs at least one RUN_DIR")
     runs = [load_run(d) for d in run_dirs]
+    label_runs(runs)
     source, curves_ref = load_reference(reference) if reference is not None else ("", {})
     if at is not None and at <= 0:
         raise ConfigError(f"at must be a positive number of env steps, got {at}")
