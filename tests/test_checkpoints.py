@@ -220,6 +220,7 @@ def test_a_failing_checkpoint_write_stops_cleanly_and_keeps_the_previous(tmp_pat
     # chunks run no updates and would overstate the speed).
     steady = [m for m in messages if m.startswith("steady state")]
     assert len(steady) == 1 and int(steady[0].split("steps ")[1].split("-")[0]) >= 100, steady
+    assert not any(m.startswith("note: each of") for m in messages)  # 300 steps per env, episodes of 100
 
 
 def test_nonfinite_env_is_reset_counted_and_kept_out_of_the_replay(tmp_path):

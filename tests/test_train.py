@@ -251,3 +251,12 @@ def test_replay_is_written_in_place_in_the_compiled_chunk(trained):
     hlo = trained.trainer.chunk.lower(carry).compile().as_text()
     copies = [line.strip()[:200] for line in hlo.splitlines() if pattern.search(line)]
     assert not copies, copies
+
+
+def test_a_job_too_short_for_one_episode_per_env_says_so():
+    # cartpole-swingup's check: 64 envs x 315 steps of 1000-step episodes, no episode ended.
+    note = run.short_episodes_note(20160, 64, 1000, can_terminate=False)
+    assert "each of the 64 envs takes 315 of its 1000-step episode's steps" in note and "no training episode ends" in note
+    assert "only where the task terminates" in run.short_episodes_note(20160, 64, 1000, can_terminate=True)
+    assert run.short_episodes_note(20832, 16, 1000, can_terminate=False) is None  # 1302 steps per env
+    assert run.short_episodes_note(16000, 16, 1000, can_terminate=False) is None  # exactly one episode

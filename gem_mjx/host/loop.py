@@ -116,6 +116,18 @@ def _resume_step(trainer: Trainer, run_dir: Path, resume_step: int | None, memor
     return start_step
 
 
+def short_episodes_note(steps: int, num_envs: int, episode_length: int, can_terminate: bool) -> str | None:
+    """A note when no env of the job reaches the end of one episode: the steps are shared by
+    the envs, so at many envs each env's replay holds only the start of its episodes (on
+    cartpole-swingup, 64 envs learned more slowly than 16 at the same steps: PERFORMANCE.md)."""
+    per_env = steps // num_envs
+    if per_env >= episode_length:
+        return None
+    ends = "episodes end only where the task terminates" if can_terminate else "no training episode ends"
+    return (f"note: each of the {num_envs} envs takes {per_env:,} of its {episode_length}-step episode's steps,"
+            f" so {ends}; fewer envs (env.num_envs) give each env more steps")
+
+
 class _Job:
     """One job in progress: its carry, the host state a checkpoint saves (step, evaluations
     done, next evaluation, wall time, frozen seeds) and what each chunk boundary does."""
@@ -130,6 +142,9 @@ class _Job:
             echo(f"note: steps rounded up to {total} (whole chunks of {self.steps_per_chunk})")
         echo(f"run dir: {run_dir}  |  {cfg.train.algo} on {cfg.env.task}, {cfg.train.seeds} seed(s) x"
              f" {cfg.env.num_envs} envs, {total} steps per seed, seed phase {trainer.schedule.seed_steps} steps")
+        note = short_episodes_note(total, cfg.env.num_envs, trainer.env.episode_length, trainer.env.can_terminate)
+        if note:
+            echo(note)
         self.frozen: dict[int, dict] = {}  # seed index -> {"step", "cause"}
         self.step, self.evaluations, self.next_eval, self.wall_before = 0, 0, cfg.train.eval_every, 0.0
         self.carry: TrainCarry | None = None
