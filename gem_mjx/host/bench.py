@@ -305,13 +305,11 @@ def count_kernels(compiled) -> int:
     return count
 
 
-def bench_stages(trainer, carry, scan_step_ms: float, repeats: int = 5, calls: int = 32) -> StageTimes:
-    """Time plan, physics and update each alone, ``calls`` of them in one jitted scan, on
-    ``carry`` (past the seed phase, so the replay holds data)."""
-    stages, seeds = trainer.stages, carry.seeds
-    num_seeds, num_envs = trainer.cfg.train.seeds, trainer.cfg.env.num_envs
-    action_dim = trainer.env.action_size
-    keys = jax.random.split(jax.random.PRNGKey(1), num_seeds)
+def stage_programs(trainer, calls: int = 32) -> dict:
+    """Plan, physics and update as functions of (seeds, keys) that run ``calls`` of their
+    stage in one ``lax.scan`` (or ``fori_loop``) for every seed at once, to be jitted and timed."""
+    stages = trainer.stages
+    num_envs, action_dim = trainer.cfg.env.num_envs, trainer.env.action_size
 
     def plans(seeds, keys):
         def per_seed(sc, key):
@@ -343,13 +341,26 @@ def bench_stages(trainer, carry, scan_step_ms: float, repeats: int = 5, calls: i
 
         return jax.vmap(per_seed)(seeds, keys)
 
-    timed = {}
-    for name, fn in (("plan", plans), ("physics", physics), ("update", updates)):
-        compiled = jax.jit(fn).lower(seeds, keys).compile()
-        timed[name] = 1000.0 * _median_time(compiled, (seeds, keys), repeats) / calls
+    return {"plan": plans, "physics": physics, "update": updates}
+
+
+def time_stage(program, seeds, repeats: int = 5, calls: int = 32) -> float:
+    """Milliseconds per call of one of :func:`stage_programs` (built with ``calls``)."""
+    keys = jax.random.split(jax.random.PRNGKey(1), jax.tree.leaves(seeds)[0].shape[0])
+    compiled = jax.jit(program).lower(seeds, keys).compile()
+    return 1000.0 * _median_time(compiled, (seeds, keys), repeats) / calls
+
+
+def bench_stages(trainer, carry, scan_step_ms: float, repeats: int = 5, calls: int = 32) -> StageTimes:
+    """Time plan, physics and update each alone, ``calls`` of them in one jitted scan, on
+    ``carry`` (past the seed phase, so the replay holds data)."""
+    seeds = carry.seeds
+    keys = jax.random.split(jax.random.PRNGKey(1), trainer.cfg.train.seeds)
+    timed = {name: time_stage(program, seeds, repeats, calls)
+             for name, program in stage_programs(trainer, calls).items()}
 
     plan_gflop, update_gflop = stage_gflops(trainer)
-    one = lambda agent, replay, key: stages["update"](agent, replay, 1, key)[0]  # noqa: E731
+    one = lambda agent, replay, key: trainer.stages["update"](agent, replay, 1, key)[0]  # noqa: E731
     vmapped = jax.jit(jax.vmap(one)).lower(seeds.agent, seeds.replay, keys).compile()
     return StageTimes(plan_ms=timed["plan"], physics_ms=timed["physics"], update_ms=timed["update"],
                       scan_step_ms=scan_step_ms, updates_per_step=trainer.schedule.updates_per_step,
