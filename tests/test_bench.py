@@ -47,3 +47,33 @@ def test_every_line_of_the_gpu_benchmark_matrices_is_a_valid_bench_train_command
         cfg, options = cli.bench_train_arguments(args.split())
         assert options["chunks"] >= 1 and cfg.logging.log_every >= cfg.env.num_envs, line
     assert len(set(labels)) == len(labels), f"repeated labels in {matrix.name}"
+
+
+@pytest.mark.slow
+def test_stage_programs_run_each_stage_for_every_seed():
+    """benchmarks/stage_times.py and `bench train stages=true` time these programs: each must
+    run its stage `calls` times for every seed (the update changes every seed's parameters,
+    the physics moves every seed's envs) and keep the stage's shapes."""
+    import jax
+    import numpy as np
+
+    from gem_mjx.train import make_env, make_train
+
+    cfg = config_lib.validate(config_lib.load(["preset=tiny", "algo=tdmpc2", "task=pendulum-swingup", "seeds=2",
+                                               "num_envs=2", "capacity=200"]))
+    trainer = make_train(cfg, make_env(cfg))
+    seeds = trainer.init(cfg.train.seed).seeds
+    keys = jax.random.split(jax.random.PRNGKey(1), 2)
+    programs = bench.stage_programs(trainer, calls=2)
+    assert set(programs) == {"plan", "physics", "update"}
+    plans = jax.jit(programs["plan"])(seeds, keys)
+    assert plans.shape[0] == 2 and np.all(np.isfinite(plans))
+    obs = jax.jit(programs["physics"])(seeds, keys)
+    assert obs.shape == seeds.env_state.obs.shape
+    assert np.all(np.abs(np.asarray(obs) - np.asarray(seeds.env_state.obs)).reshape(2, -1).max(axis=1) > 0)
+    params = jax.jit(programs["update"])(seeds, keys)
+    for seed in range(2):
+        moved = [np.max(np.abs(np.asarray(a[seed]) - np.asarray(b[seed])))
+                 for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(seeds.agent.params))]
+        assert max(moved) > 0
+    assert bench.time_stage(programs["physics"], seeds, repeats=1, calls=2) > 0
