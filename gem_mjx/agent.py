@@ -110,31 +110,55 @@ def world_model_loss(model: WorldModel, params, state: AgentState, batch: Batch,
         termination_coef=o.termination_coef)
 
 
+# The Q ensemble that scores each distilled policy's samples (eq:reg_gating, eq:bc_gating).
+GATE_Q_ROLE = {"reg": "s", "bc": "bc"}
+
+
+def gates_of(cfg: Config, model: WorldModel) -> dict:
+    """{distilled policy role: its :class:`gating.Gate`, or None where the variant does not gate it}."""
+    g = cfg.gating
+    specs = {"reg": gating.Gate(g.n_reg, kl_weight(cfg, model.action_dim), g.shared_latent_q) if g.gate_reg else None,
+             "bc": gating.Gate(g.n_bc, bc_gate_lambda(cfg), g.shared_latent_q) if g.gate_bc else None}
+    return {role: spec for role, spec in specs.items() if role in model.policy_roles}
+
+
 def policy_losses(model: WorldModel, params, zs, batch: Batch, scales: dict, key, cfg: Config):
     """The losses of the variant's policies on the rollout latents zs float[H+1, B, L], each
     weighted as the config says: pi_s (TD-MPC2's entropy bonus, or PO-MPC's KL pull to
     pi_reg), pi_reg and pi_bc (gated distillation). ``scales``: the running scales
-    ``{"scale": Q's, "kl_scale": pi_bc's KL's}``. Returns (loss, (new scales, metrics))."""
-    a, g, o = cfg.agent, cfg.gating, cfg.optim
+    ``{"scale": Q's, "kl_scale": pi_bc's KL's}``. Returns (loss, (new scales, metrics)).
+
+    Every policy runs once, in one ensemble call over all rollout latents, rather than once
+    per loss: fewer, larger matmuls. Each gate (:func:`gating.passes`) scores its policy's
+    samples under its own Q ensemble (eq:reg_gating: Q_s; eq:bc_gating: Q_bc).
+    """
+    a, o = cfg.agent, cfg.optim
     key_s, key_reg, key_bc = jax.random.split(key, 3)
+    key_entropy, key_bc_gate = jax.random.split(key_bc)
     roles = model.policy_roles
+    zs = jax.lax.stop_gradient(zs)
+    means, log_stds = model.pi(params, zs)  # [P, H+1, B, A], in policy_roles order
+    dist = {role: (means[i], log_stds[i]) for i, role in enumerate(roles)}
+    horizon = batch.action.shape[0]  # the stored plans were made at zs[:horizon]
+    planned = {role: (dist[role][0][:horizon], dist[role][1][:horizon]) for role in ("reg", "bc") if role in roles}
+    gates, gate_keys = gates_of(cfg, model), {"reg": key_reg, "bc": key_bc_gate}
+    passed = {role: gating.passes(model, losses.detach_qs(params), zs[:horizon], batch.plan_mean, *planned[role],
+                                  GATE_Q_ROLE[role], gates[role], gate_keys[role]) for role in planned}
     loss, metrics, new_scales = 0.0, {}, dict(scales)
     if "s" in roles:
         valid = jnp.concatenate([jnp.ones_like(batch.mask[:1]), batch.mask], axis=0)  # z_0 is always observed
         entropy_coef = o.entropy_coef if a.pi_s_objective == "max_entropy" else 0.0
         loss_s, (new_scales["scale"], m) = losses.pi_s_loss(
-            model, params, zs, valid, scales["scale"], key_s, rho=o.rho, tau=o.tau, entropy_coef=entropy_coef,
-            kl_coef=a.kl_coef)
+            model, params, zs, dist["s"], dist.get("reg"), valid, scales["scale"], key_s, rho=o.rho, tau=o.tau,
+            entropy_coef=entropy_coef, kl_coef=a.kl_coef)
         loss, metrics = loss + loss_s, {**metrics, **m}
     if "reg" in roles:
-        gate = gating.Gate(g.n_reg, kl_weight(cfg, model.action_dim), g.shared_latent_q) if g.gate_reg else None
-        loss_reg, m = losses.pi_reg_loss(model, params, zs, batch, key_reg, rho=o.rho, gate=gate)
+        loss_reg, m = losses.pi_reg_loss(model, planned["reg"], batch, passed["reg"], rho=o.rho)
         loss, metrics = loss + a.reg_coef * loss_reg, {**metrics, **m}
     if "bc" in roles:
-        gate = gating.Gate(g.n_bc, bc_gate_lambda(cfg), g.shared_latent_q) if g.gate_bc else None
         loss_bc, (new_scales["kl_scale"], m) = losses.pi_bc_loss(
-            model, params, zs, batch, scales["kl_scale"], key_bc, rho=o.rho, tau=o.tau, divergence=a.bc_divergence,
-            entropy_coef=a.bc_entropy_coef, kl_scaled=a.bc_kl_scale, gate=gate)
+            model, planned["bc"], batch, passed["bc"], scales["kl_scale"], key_entropy, rho=o.rho, tau=o.tau,
+            divergence=a.bc_divergence, entropy_coef=a.bc_entropy_coef, kl_scaled=a.bc_kl_scale)
         loss, metrics = loss + a.bc_coef * loss_bc, {**metrics, **m}
     metrics["loss/policies"] = loss
     return loss, (new_scales, metrics)

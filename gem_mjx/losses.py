@@ -4,7 +4,11 @@
   and termination, over an H-step latent rollout;
 - :func:`pi_s_loss`: the planning policy pi_s, maximizing Q with an entropy bonus (TD-MPC2)
   or with a KL pull to its prior pi_reg (PO-MPC, GEM-MPC);
-- :func:`pi_reg_loss` and :func:`pi_bc_loss`: distillation of the stored plans, gated.
+- :func:`pi_reg_loss` and :func:`pi_bc_loss`: distillation of the stored plans, over the
+  targets their gates passed (:func:`gating.passes`, run by the agent).
+
+The policy losses take the policies' distributions as arguments: the agent evaluates every
+policy in one ensemble call rather than one call per loss.
 
 TD-MPC2 is the case with one policy and no prior: its TD target is the soft target with a
 zero log-ratio. A masked step (``Batch.mask == 0``) contributes nothing: every per-step term
@@ -162,8 +166,8 @@ def detach_qs(params):
     return {**params, "qs": jax.lax.stop_gradient(params["qs"])}
 
 
-def pi_s_loss(model: WorldModel, params, zs, valid, scale, key, *, rho: float, tau: float, entropy_coef: float,
-              kl_coef: float):
+def pi_s_loss(model: WorldModel, params, zs, dist, prior, valid, scale, key, *, rho: float, tau: float,
+              entropy_coef: float, kl_coef: float):
     """The planning policy pi_s on the (detached) rollout latents zs float[H+1, B, L].
 
     Maximizes ``(Q_s(z, a) - kl_coef * KL(pi_s || pi_reg)) / scale + entropy_coef * H~(pi_s)``
@@ -174,14 +178,17 @@ def pi_s_loss(model: WorldModel, params, zs, valid, scale, key, *, rho: float, t
     percentile range, updated first on ``Q(z_0)``: it sets the step size of the Q and KL terms
     together, so it does not move their balance.
 
+    Args:
+        dist: pi_s's pre-squash (mean, log_std) at zs, float[H+1, B, A] each.
+        prior: pi_reg's (mean, log_std) at zs, or None (no prior).
+
     Returns:
         (loss, (new scale, metrics)).
     """
     key_pi, key_q, key_drop = jax.random.split(key, 3)
     zs = jax.lax.stop_gradient(zs)
-    roles = ("s", "reg") if "reg" in model.policy_roles else ("s",)
-    means, log_stds = model.pi(params, zs, roles)
-    sample = model.sample(means[0], log_stds[0], key_pi)
+    mean, log_std = dist
+    sample = model.sample(mean, log_std, key_pi)
     q = model.q(detach_qs(params), zs, sample.action, key_q, "avg", roles=("s",), dropout_key=key_drop)[0]  # [H+1, B]
     new_scale = update_scale(scale, q[0], tau)
     objective = q / new_scale + entropy_coef * sample.scaled_entropy
@@ -189,12 +196,12 @@ def pi_s_loss(model: WorldModel, params, zs, valid, scale, key, *, rho: float, t
     if entropy_coef > 0:
         metrics["pi/entropy"] = masked_mean(-sample.log_prob, valid)
         metrics["pi/scaled_entropy"] = masked_mean(sample.scaled_entropy, valid)
-    if len(roles) == 2:
-        prior = jax.lax.stop_gradient((means[1], log_stds[1]))
-        kl = gm.gaussian_kl(means[0], log_stds[0], *prior) / model.action_dim
+    if prior is not None:
+        prior_mean, prior_log_std = jax.lax.stop_gradient(prior)
+        kl = gm.gaussian_kl(mean, log_std, prior_mean, prior_log_std) / model.action_dim
         objective = objective - kl_coef * kl / new_scale
         metrics["kl/pi_s_reg"] = masked_mean(kl, valid)
-        metrics["pi_reg/log_std"] = jnp.mean(log_stds[1])
+        metrics["pi_reg/log_std"] = jnp.mean(prior_log_std)
     loss = rho_mean(-objective, valid, rho)
     metrics["loss/pi"] = loss
     return loss, (new_scale, metrics)
@@ -246,37 +253,33 @@ def distillation_targets(model: WorldModel, batch: Batch):
     return mean, jnp.exp(log_std), batch.mask * batch.planned
 
 
-def pi_reg_loss(model: WorldModel, params, zs, batch: Batch, key, *, rho: float, gate: gating.Gate | None):
+def pi_reg_loss(model: WorldModel, dist, batch: Batch, passed, *, rho: float):
     """pi_reg (eq:fkl_loss): KL(pi_P || pi_reg) to the stored plans of the H transitions, mean
-    over the action, over the targets that are valid and pass eq:reg_gating (raw Q_s, samples
-    of pi_reg; ``gate`` None: every valid target). Returns (loss, metrics)."""
-    horizon = batch.action.shape[0]
-    z_t = jax.lax.stop_gradient(zs[:horizon])  # the latents the stored plans were made at
-    mean, log_std = model.pi(params, z_t, ("reg",))
+    over the action, over the targets that are valid and pass eq:reg_gating (``passed``
+    bool[H, B], from :func:`gating.passes`: raw Q_s, samples of pi_reg). ``dist``: pi_reg's
+    (mean, log_std) float[H, B, A] at the latents the plans were made at. Returns (loss, metrics)."""
+    mean, log_std = dist
     plan_mu, plan_sigma, targets = distillation_targets(model, batch)
-    fkl = forward_kl_to_plan(plan_mu, plan_sigma, mean[0], log_std[0])  # [H, B]
-    passed = gating.passes(model, detach_qs(params), z_t, batch.plan_mean, mean[0], log_std[0], "s", gate, key)
+    fkl = forward_kl_to_plan(plan_mu, plan_sigma, mean, log_std)  # [H, B]
     loss = rho_mean(fkl, passed * targets, rho)
     return loss, {"loss/pi_reg": loss, "kl/reg_plan": masked_mean(fkl, targets),
                   **gating.count_metrics("reg", passed, targets)}
 
 
-def pi_bc_loss(model: WorldModel, params, zs, batch: Batch, kl_scale, key, *, rho: float, tau: float,
-               divergence: str, entropy_coef: float, kl_scaled: bool, gate: gating.Gate | None):
+def pi_bc_loss(model: WorldModel, dist, batch: Batch, passed, kl_scale, key, *, rho: float, tau: float,
+               divergence: str, entropy_coef: float, kl_scaled: bool):
     """pi_bc (eq:rkl_loss): KL(pi_bc || pi_P) (``divergence="forward"``: KL(pi_P || pi_bc)) to the
     stored plans, mean over the action, over the targets that are valid and pass eq:bc_gating
-    (raw Q_bc, samples of pi_bc). BMPC: ``kl_scaled`` divides the KL by its own running 5-95
-    percentile range ``kl_scale`` (updated on the first step's valid targets) and
-    ``entropy_coef`` adds TD-MPC2's scaled entropy bonus.
+    (``passed`` bool[H, B], from :func:`gating.passes`: raw Q_bc, samples of pi_bc). ``dist``:
+    pi_bc's (mean, log_std) float[H, B, A] at the latents the plans were made at. BMPC:
+    ``kl_scaled`` divides the KL by its own running 5-95 percentile range ``kl_scale``
+    (updated on the first step's valid targets) and ``entropy_coef`` adds TD-MPC2's scaled
+    entropy bonus.
 
     Returns:
         (loss, (new kl_scale, metrics)).
     """
-    horizon = batch.action.shape[0]
-    key_entropy, key_gate = jax.random.split(key)
-    z_t = jax.lax.stop_gradient(zs[:horizon])
-    mean, log_std = model.pi(params, z_t, ("bc",))
-    mean, log_std = mean[0], log_std[0]
+    mean, log_std = dist
     plan_mu, plan_sigma, targets = distillation_targets(model, batch)
     kl = (reverse_kl_to_plan if divergence == "reverse" else forward_kl_to_plan)(plan_mu, plan_sigma, mean, log_std)
     per_step, metrics = kl, {}
@@ -285,8 +288,7 @@ def pi_bc_loss(model: WorldModel, params, zs, batch: Batch, kl_scale, key, *, rh
         per_step = per_step / kl_scale
         metrics["pi_bc/kl_scale"] = kl_scale
     if entropy_coef > 0:
-        per_step = per_step - entropy_coef * model.sample(mean, log_std, key_entropy).scaled_entropy
-    passed = gating.passes(model, detach_qs(params), z_t, batch.plan_mean, mean, log_std, "bc", gate, key_gate)
+        per_step = per_step - entropy_coef * model.sample(mean, log_std, key).scaled_entropy
     loss = rho_mean(per_step, passed * targets, rho)
     metrics.update({"loss/pi_bc": loss, "kl/bc_plan": masked_mean(kl, targets), "pi_bc/log_std": jnp.mean(log_std),
                     **gating.count_metrics("bc", passed, targets)})

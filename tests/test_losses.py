@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gem_mjx import agent, losses, math as gm, replay
+from gem_mjx import agent, gating, losses, math as gm, replay
 from gem_mjx.config import load
 from gem_mjx.replay import Batch
 from helpers.references import (A, OBS, dist, encode, np_heads, np_plan_to_presquash, random_batch,
@@ -359,3 +359,79 @@ def test_ungated_distillation_losses_match_the_closed_form_kls(gem):
         assert float(metrics[key]) == pytest.approx(want, rel=1e-4), role
     for role in ("bc", "reg"):  # ungated: every real plan inside its episode is distilled
         assert float(metrics[f"gate_count/{role}_passed"]) == float(metrics[f"gate_count/{role}_targets"]) == w.sum()
+
+
+def _np_kl(mp, lsp, mq, lsq):
+    """KL(N_p || N_q) of diagonal Gaussians in float64, mean over the action."""
+    return (lsq - lsp + (np.exp(2 * lsp) + (mp - mq) ** 2) / (2 * np.exp(2 * lsq)) - 0.5).mean(-1)
+
+
+def _np_rho_mean(per_step, weight, rho):
+    return np.mean([rho**t * (per_step[t] * weight[t]).sum() / weight[t].sum() if weight[t].sum() else 0.0
+                    for t in range(per_step.shape[0])])
+
+
+def test_kl_regularized_pi_s_loss_matches_a_float64_reference(gem):
+    """eq:pompc_policy_update as the update computes it, every policy in one ensemble call:
+    (Q_s(z, a) - kl_coef * KL(pi_s || pi_reg)) / scale with a ~ pi_s, Q the mean of 2 random
+    heads, the scale updated first on Q(z_0), rho-weighted over the valid rollout steps."""
+    cfg, model, state = gem
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, dropout=0.0))
+    model = dataclasses.replace(model, cfg=cfg.model)
+    params, rng = state.params, np.random.default_rng(11)
+    batch = random_batch(cfg, rng, b=16)
+    zs = encode(model, params, jnp.asarray(rng.normal(size=(cfg.planner.horizon + 1, 16, OBS)), jnp.float32))
+    scales = {"scale": jnp.float32(1.5), "kl_scale": jnp.float32(1.0)}
+    key = jax.random.PRNGKey(4)
+    _, (new_scales, metrics) = jax.jit(lambda p, z, b: agent.policy_losses(model, p, z, b, scales, key, cfg))(
+        params, zs, batch)
+
+    key_pi, key_q, _ = jax.random.split(jax.random.split(key, 3)[0], 3)
+    mean, log_std = (np.asarray(x, np.float64) for x in dist(model, params, zs, "s"))
+    prior_mean, prior_log_std = (np.asarray(x, np.float64) for x in dist(model, params, zs, "reg"))
+    eps = np.asarray(jax.random.normal(key_pi, mean.shape), np.float64)
+    action = np.tanh(mean + eps * np.exp(log_std))
+    heads = jax.random.choice(key_q, cfg.model.num_q, (2,), replace=False)
+    q = np_heads(model, params, zs, jnp.asarray(action, jnp.float32), heads, "s").mean(0)  # [H+1, B]
+    spread = np.percentile(q[0], 95) - np.percentile(q[0], 5)
+    scale = 1.5 + cfg.optim.tau * (max(spread, 1.0) - 1.5)
+    kl = _np_kl(mean, log_std, prior_mean, prior_log_std)
+    objective = (q - cfg.agent.kl_coef * kl) / scale
+    valid = np.concatenate([np.ones((1, 16)), np.asarray(batch.mask, np.float64)])
+    assert float(new_scales["scale"]) == pytest.approx(scale, rel=1e-4)
+    assert float(metrics["kl/pi_s_reg"]) == pytest.approx((kl * valid).sum() / valid.sum(), rel=1e-4)
+    want_loss = _np_rho_mean(-objective, valid, cfg.optim.rho)
+    assert float(metrics["loss/pi"]) == pytest.approx(want_loss, rel=1e-4, abs=1e-6)
+
+
+def test_gated_distillation_losses_average_over_the_targets_their_gates_pass(gem):
+    """GEM-MPC's pi_reg and pi_bc losses (eq:fkl_loss, eq:rkl_loss) in float64 over the targets
+    that pass their gates, with the gates evaluated alone (each policy's samples under its
+    own Q ensemble, on the update's keys): the update distills exactly the targets they pass."""
+    cfg, model, state = gem
+    params, rng = state.params, np.random.default_rng(12)
+    batch = random_batch(cfg, rng, b=32)
+    h = cfg.planner.horizon
+    zs = encode(model, params, jnp.asarray(rng.normal(size=(h + 1, 32, OBS)), jnp.float32))
+    scales = {"scale": jnp.float32(1.0), "kl_scale": jnp.float32(1.0)}
+    key = jax.random.PRNGKey(6)
+    _, (_, metrics) = jax.jit(lambda p, z, b: agent.policy_losses(model, p, z, b, scales, key, cfg))(params, zs, batch)
+
+    gates = agent.gates_of(cfg, model)
+    assert set(gates) == {"reg", "bc"} and all(spec is not None for spec in gates.values())
+    p_mu, p_ls = np_plan_to_presquash(np.asarray(batch.plan_mean, np.float64), np.asarray(batch.plan_std, np.float64),
+                                      model.cfg.log_std_min, model.cfg.log_std_max)
+    targets = np.asarray(batch.mask, np.float64) * np.asarray(batch.planned, np.float64)
+    _, key_reg, key_bc = jax.random.split(key, 3)
+    gate_keys = {"reg": key_reg, "bc": jax.random.split(key_bc)[1]}
+    for role, forward in (("reg", True), ("bc", False)):
+        mean, log_std = dist(model, params, zs[:h], role)
+        alone = gating.passes(model, params, zs[:h], batch.plan_mean, mean, log_std, agent.GATE_Q_ROLE[role],
+                              gates[role], gate_keys[role])
+        passed = np.asarray(alone, np.float64)
+        assert 0 < (passed * targets).sum() < targets.sum(), role  # the gate decides something
+        m, ls = np.asarray(mean, np.float64), np.asarray(log_std, np.float64)
+        d = _np_kl(p_mu, p_ls, m, ls) if forward else _np_kl(m, ls, p_mu, p_ls)
+        assert float(metrics[f"gate_count/{role}_passed"]) == (passed * targets).sum(), role
+        assert float(metrics[f"loss/pi_{role}"]) == pytest.approx(_np_rho_mean(d, passed * targets, cfg.optim.rho),
+                                                                   rel=1e-4), role
