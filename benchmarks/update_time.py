@@ -1,5 +1,7 @@
 """Wall time of one gradient update alone (batch sampling included), jitted, on the current
-device: the median of REPEATS calls of CALLS updates each, after a warm-up call.
+device: the median of REPEATS calls of CALLS updates each, after a warm-up call; and the size
+of one update's program (matmuls in its StableHLO, kernels of the compiled program), which
+fusing levers change on any device.
 
     PYTHONPATH=$PWD python benchmarks/update_time.py algo=gem task=h1hand-walk size=5M num_envs=16
 
@@ -15,6 +17,7 @@ import time
 import jax
 
 from gem_mjx import config as config_lib
+from gem_mjx.host import bench
 from gem_mjx.train import make_env, make_train
 
 
@@ -30,6 +33,11 @@ def main(args):
 
         return jax.lax.fori_loop(0, calls, body, agent).params
 
+    one = lambda agent, replay, key: trainer.stages["update"](agent, replay, 1, key)[0].params  # noqa: E731
+    lowered = jax.jit(one).lower(seed.agent, seed.replay, jax.random.PRNGKey(0))
+    dots = lowered.as_text().count("stablehlo.dot_general")
+    kernels = bench.count_kernels(lowered.compile())
+
     start = time.perf_counter()
     compiled = jax.jit(updates).lower(seed.agent, seed.replay, jax.random.PRNGKey(0)).compile()
     compile_s = time.perf_counter() - start
@@ -41,7 +49,8 @@ def main(args):
         times.append(time.perf_counter() - start)
     ms = 1000 * statistics.median(times) / calls
     print(f"update row: | {jax.devices()[0].device_kind} | {cfg.train.algo} | {cfg.env.task} | {cfg.model.size} |"
-          f" {ms:.1f} ms per update | compile {compile_s:.1f} s | {calls} x {repeats} |")
+          f" {ms:.1f} ms per update | compile {compile_s:.1f} s | {calls} x {repeats} | {dots} matmuls |"
+          f" {kernels} kernels |")
 
 
 if __name__ == "__main__":
