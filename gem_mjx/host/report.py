@@ -19,7 +19,8 @@ or for ``h1hand-<task>`` by ``<task>`` with ``-`` as ``_`` (HumanoidBench's name
 
 Writes ``report.md``, ``learning_curves.png`` (IQM of evaluation returns over env steps with
 a 95% CI band, one line per run dir, one panel per task) and, when any run logged gate
-rates (GEM variants), ``gate_rates.png``. This module owns the statistics and the tables;
+rates (GEM variants), ``gate_rates.png``; report.md ends with each task's training
+diagnostics (:mod:`gem_mjx.host.diagnostics`). This module owns the statistics and the tables;
 the figures are drawn by :mod:`viz.plots` (imported when ``report`` runs: only ``viz/``
 imports matplotlib). Run dirs are read through :func:`gem_mjx.host.run_dir.read_metrics`.
 """
@@ -35,6 +36,7 @@ import yaml
 from scipy import stats
 
 from gem_mjx.config import ConfigError
+from gem_mjx.host import diagnostics
 from gem_mjx.host.run_dir import read_metrics
 
 CONFIDENCE = 0.95
@@ -326,6 +328,7 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     ]
     if gates is not None:
         text += ["## Gate pass rates", "", f"![gate rates]({gates.name})", ""]
+    text += diagnostics.section(runs)
     (out / "report.md").write_text("\n".join(text))
     echo(markdown_table(per_task, methods))
     if aggregate:
