@@ -327,6 +327,11 @@ def test_kl_to_a_plan_at_the_action_bound_is_bounded_against_a_narrow_pi_reg():
     assert old > 10 * worst / a and old > 8e4
 
 
+def _np_kl(mp, lsp, mq, lsq):
+    """KL(N_p || N_q) of diagonal Gaussians in float64, mean over the action."""
+    return (lsq - lsp + (np.exp(2 * lsp) + (mp - mq) ** 2) / (2 * np.exp(2 * lsq)) - 0.5).mean(-1)
+
+
 def test_ungated_distillation_losses_match_the_closed_form_kls(gem):
     cfg, model, state = gem
     rng = np.random.default_rng(7)
@@ -345,25 +350,17 @@ def test_ungated_distillation_losses_match_the_closed_form_kls(gem):
     _, (_, metrics) = jax.jit(lambda p, z, b: agent.policy_losses(model, p, z, b, scales, jax.random.PRNGKey(0),
                                                                   cfg_no_gate))(params, zs, batch)
 
-    def kl(mp, lsp, mq, lsq):  # KL(N_p || N_q), float64, mean over the action
-        return (lsq - lsp + (np.exp(2 * lsp) + (mp - mq) ** 2) / (2 * np.exp(2 * lsq)) - 0.5).mean(-1)
-
     p_mu, p_ls = np_plan_to_presquash(np.asarray(batch.plan_mean, np.float64), np.asarray(batch.plan_std, np.float64),
                                       model.cfg.log_std_min, model.cfg.log_std_max)
     w = np.asarray(mask, np.float64) * np.asarray(batch.planned, np.float64)
     rho = cfg.optim.rho ** np.arange(H)
     for role, key, forward in (("reg", "loss/pi_reg", True), ("bc", "loss/pi_bc", False)):
         mean, log_std = (np.asarray(x, np.float64)[:H] for x in dist(model, params, zs, role))
-        d = kl(p_mu, p_ls, mean, log_std) if forward else kl(mean, log_std, p_mu, p_ls)
+        d = _np_kl(p_mu, p_ls, mean, log_std) if forward else _np_kl(mean, log_std, p_mu, p_ls)
         want = np.mean(rho * (d * w).sum(1) / w.sum(1))
         assert float(metrics[key]) == pytest.approx(want, rel=1e-4), role
     for role in ("bc", "reg"):  # ungated: every real plan inside its episode is distilled
         assert float(metrics[f"gate_count/{role}_passed"]) == float(metrics[f"gate_count/{role}_targets"]) == w.sum()
-
-
-def _np_kl(mp, lsp, mq, lsq):
-    """KL(N_p || N_q) of diagonal Gaussians in float64, mean over the action."""
-    return (lsq - lsp + (np.exp(2 * lsp) + (mp - mq) ** 2) / (2 * np.exp(2 * lsq)) - 0.5).mean(-1)
 
 
 def _np_rho_mean(per_step, weight, rho):
