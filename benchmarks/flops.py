@@ -1,5 +1,5 @@
-"""FLOPs per plan and per update of each variant, from XLA's cost analysis of the lowered
-(loop-free) computations at the given model size: no device needed, nothing compiled.
+"""Matmul FLOPs per plan and per update of each variant, counted in the lowered (loop-free)
+computations at the given model size (`bench.matmul_gflop`): no device needed, nothing compiled.
 
     PYTHONPATH=$PWD python benchmarks/flops.py task=h1hand-walk size=5M num_envs=16
 

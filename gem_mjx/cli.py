@@ -186,12 +186,12 @@ def _bench_train(args) -> int:
     if r.stages is not None:
         st = r.stages
         header = ("plan ms", "physics ms", "update ms", "updates/step", "predicted step ms", "measured step ms",
-                  "plan GFLOP/seed", "update GFLOP/seed", "plan TFLOP/s", "update TFLOP/s", "kernels/update")
+                  "plan matmul GFLOP/seed", "update matmul GFLOP/seed", "plan TFLOP/s", "update TFLOP/s", "kernels/update")
         rate = lambda gflop, ms: f"{gflop * r.seeds / ms:.2f}" if ms > 0 else "-"  # noqa: E731  (GFLOP/ms = TFLOP/s)
         row = (f"{st.plan_ms:.3f}", f"{st.physics_ms:.3f}", f"{st.update_ms:.3f}", str(st.updates_per_step),
                f"{st.predicted_step_ms:.2f}", f"{st.scan_step_ms:.2f}", f"{st.plan_gflop:.3f}", f"{st.update_gflop:.3f}",
                rate(st.plan_gflop, st.plan_ms), rate(st.update_gflop, st.update_ms), str(st.update_kernels))
-        _print_rows("stages alone (all seeds at once; FLOPs from XLA's cost analysis)", header, row)
+        _print_rows("stages alone (all seeds at once; the FLOPs of their matmuls, counted in StableHLO)", header, row)
         print("stages row: | " + " | ".join(row) + " |")
     return 0
 

@@ -1,5 +1,6 @@
 """The benchmarks (host/bench.py, benchmarks/matrices/): the kernel count read from compiled HLO
-follows the program, the gates' shared-latent Q cuts the update's FLOPs, and every line of the
+follows the program, matmul FLOPs are counted per call, the gates' shared-latent Q cuts the
+update's FLOPs, and every line of the
 GPU benchmark matrices is a valid command. (That the shared-latent Q equals the plain Q and
 that bf16 matmuls change only the matmuls is tested in test_world_model.py and
 test_planner.py.)"""
@@ -18,6 +19,38 @@ def test_kernel_count_follows_the_program():
     few, many = bench.count_kernels(bench.dot_chain(2)[0]), bench.count_kernels(bench.dot_chain(12)[0])
     assert 2 <= few < many
     assert many - few >= 10  # one more kernel per dependent matmul
+
+
+def test_matmul_flops_are_counted_per_call_from_the_stablehlo():
+    import jax
+    import jax.numpy as jnp
+
+    @jax.jit
+    def layer(x, w):  # a nested jit: its own function in the module, called twice below
+        return jnp.tanh(x @ w)
+
+    def program(x, w1, w2, batched):
+        h = layer(layer(x, w1), w2)
+        rare = jax.lax.cond(jnp.sum(x) > 1e9, lambda: layer(h, w2), lambda: h)  # left out
+        return rare, jnp.einsum("bij,bjk->bik", batched, batched)
+
+    x, w1, w2 = jnp.ones((8, 3)), jnp.ones((3, 5)), jnp.ones((5, 5))
+    batched = jnp.ones((4, 6, 6))
+    lowered = jax.jit(program).lower(x, w1, w2, batched)
+    expected = 2 * 8 * 5 * 3 + 2 * 8 * 5 * 5 + 2 * (4 * 6 * 6) * 6
+    assert bench.matmul_gflop(lowered) * 1e9 == pytest.approx(expected)
+    # Below XLA's own count on the CPU, which adds the elementwise ops: 63% of it at the tiny
+    # model's widths, 98% for the 5M model's plan and update.
+    from gem_mjx.train import make_env, make_train
+
+    cfg = config_lib.validate(config_lib.load(["preset=tiny", "algo=gem", "task=cartpole-balance"]))
+    trainer = make_train(cfg, make_env(cfg))
+    sc = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape[1:], a.dtype), trainer.carry_shapes().seeds)
+    one = lambda agent, replay, key: trainer.stages["update"](agent, replay, 1, key)[0]  # noqa: E731
+    update = jax.jit(one).lower(sc.agent, sc.replay, jax.random.PRNGKey(0))
+    xla = update.cost_analysis()
+    xla = (xla[0] if isinstance(xla, (list, tuple)) else xla)["flops"] / 1e9
+    assert 0.5 * xla < bench.matmul_gflop(update) <= xla
 
 
 def test_shared_latent_gate_q_cuts_the_update_flops():

@@ -11,6 +11,8 @@ compilation and one warm-up call, with ``block_until_ready``, over a jitted ``la
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 import re
 import statistics
 import time
@@ -245,7 +247,7 @@ def bench_train(cfg, chunks: int = 3, stages: bool = False, compile_only: bool =
 @dataclasses.dataclass(frozen=True)
 class StageTimes:
     """Each stage of the scan step timed alone on the trained carry (all seeds at once), and
-    XLA's count of its floating-point operations per seed."""
+    the FLOPs of its matmuls per seed (:func:`matmul_gflop`)."""
 
     plan_ms: float  # one batched plan of num_envs envs
     physics_ms: float  # one batched env step (auto-reset included)
@@ -271,19 +273,46 @@ def _median_time(compiled, args, repeats: int) -> float:
     return statistics.median(times)
 
 
-def _flops(stage) -> float | None:
-    cost = stage.cost_analysis()
-    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-    return float(cost["flops"]) if cost and "flops" in cost else None
+_FUNC = re.compile(r"^\s*func\.func (?:public |private )?@([\w.$-]+)\(", re.M)
+_DOT = re.compile(r"stablehlo\.dot_general.*?contracting_dims = \[([\d, ]*)\] x \[[\d, ]*\].*?"
+                  r": \(tensor<([^>]*)>, tensor<[^>]*>\) -> tensor<([^>]*)>")
+_CALL = re.compile(r"call @([\w.$-]+)\(")
 
 
-def _gflop(lowered) -> float:
-    """XLA's flop count of a lowered (loop-free) computation, in GFLOP: from the lowered
-    module where the backend counts it there (CPU), else from the compiled one (GPU)."""
-    flops = _flops(lowered)
-    if flops is None:
-        flops = _flops(lowered.compile())
-    return float("nan") if flops is None else flops / 1e9
+def _shape(tensor_type: str) -> list[int]:
+    return [int(d) for d in tensor_type.split("x")[:-1]]  # "16x512xf32" -> [16, 512]
+
+
+def matmul_gflop(lowered) -> float:
+    """FLOPs of the matmuls (``dot_general``) of a lowered, loop-free computation, in GFLOP:
+    2 * output size * contracted size each, read from its StableHLO, every function counted
+    once per call and the branches of a ``lax.cond`` (lazy reanalyze) left out. The same on
+    every backend: XLA's own cost analysis of a GPU program leaves out the matmuls it hands
+    to cuBLAS (it counted a tenth of the plan's FLOPs on an H200). The matmuls are 98% of
+    the CPU cost analysis's count for gem's plan and update at the 5M model."""
+    own, calls = {}, {}
+    name, depth, branch_depths = None, 0, []  # brace depths at which cond branches opened
+    for line in lowered.as_text().splitlines():
+        if (func := _FUNC.match(line)) is not None:
+            name = func.group(1)
+            own[name], calls[name] = 0, []
+        if name is not None and not branch_depths:
+            for contracting, lhs, out in _DOT.findall(line):
+                lhs_shape = _shape(lhs)
+                contracted = math.prod(lhs_shape[int(d)] for d in contracting.split(",") if d.strip())
+                own[name] += 2 * math.prod(_shape(out)) * contracted
+            calls[name] += _CALL.findall(line)
+        if '"stablehlo.case"' in line or '"stablehlo.if"' in line:
+            branch_depths.append(depth)
+        depth += line.count("{") - line.count("}")
+        while branch_depths and depth <= branch_depths[-1]:
+            branch_depths.pop()
+
+    @functools.cache
+    def total(callee):
+        return own[callee] + sum(total(c) for c in calls[callee])
+
+    return total("main") / 1e9
 
 
 _NOT_KERNELS = ("parameter", "get-tuple-element", "tuple", "constant", "bitcast", "after-all", "partition-id",
@@ -368,10 +397,10 @@ def bench_stages(trainer, carry, scan_step_ms: float, repeats: int = 5, calls: i
 
 
 def stage_gflops(trainer) -> tuple[float, float]:
-    """XLA's flop count of one batched plan (num_envs envs) and of one update, per seed.
+    """Matmul GFLOP of one batched plan (num_envs envs) and of one update, per seed.
 
-    Lowered from the carry's shapes (nothing is allocated; compiled only where the backend
-    counts FLOPs on compiled modules alone), loop-free: the planner's iterations unrolled.
+    Lowered from the carry's shapes (nothing is allocated or compiled), loop-free: the
+    planner's iterations unrolled.
     """
     from gem_mjx.train import make_train
 
@@ -380,9 +409,9 @@ def stage_gflops(trainer) -> tuple[float, float]:
                           trainer.env).stages
     sc = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), trainer.carry_shapes().seeds)
     key = jax.random.PRNGKey(2)
-    plan = _gflop(jax.jit(unrolled["act"]).lower(sc.agent, sc.env_state.obs, sc.plan_mean, key))
+    plan = matmul_gflop(jax.jit(unrolled["act"]).lower(sc.agent, sc.env_state.obs, sc.plan_mean, key))
     one = lambda agent, replay, key: trainer.stages["update"](agent, replay, 1, key)[0]  # noqa: E731
-    return plan, _gflop(jax.jit(one).lower(sc.agent, sc.replay, key))
+    return plan, matmul_gflop(jax.jit(one).lower(sc.agent, sc.replay, key))
 
 
 # ----------------------------------------------------------------------------- hardware
