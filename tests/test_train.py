@@ -5,11 +5,11 @@ One tiny TD-MPC2 job on cartpole-balance (3 seeds vmapped, 2000 steps: the seed 
 its pretraining updates, then one chunk of regular updates) is trained once per session and
 inspected by several tests; a GEM-MPC job (2 seeds, 8000 steps) checks learning.
 
-Learning is checked on the mean over seeds against a bar set from an 8-seed run of that very
-job (2-core CPU, 2026-12-15, `gem-mjx train ... seeds=8`, the settings below): a rerun on
-another machine is a rerun with other seeds (CPU numerics differ in the last bits, and
-training amplifies them), so the bar sits several standard errors of the 2-seed mean below
-the measured mean, and far above what a random policy scores. TD-MPC2's learning is not
+Learning is checked on the mean over seeds against a bar set from 8-seed runs of that very
+job (2-core CPU, 2026-12-15, and with the gates' shared-latent Q 2026-12-20, `gem-mjx train
+... seeds=8`, the settings below): a rerun on another machine is a rerun with other seeds
+(CPU numerics differ in the last bits, and training amplifies them), so the bar sits several
+standard errors of the 2-seed mean below the measured mean, and far above what a random policy scores. TD-MPC2's learning is not
 checked here: at the few thousand steps this suite can afford, its 8-seed mean (420, std 71
 at 4000 steps) is too close to a random policy's (327) for any bar to hold several standard
 errors on both sides;
@@ -110,9 +110,11 @@ def trained_gem(tmp_path_factory):
 @SLOW
 def test_tiny_gem_learns_cartpole_balance(trained_gem):
     # A random policy lets the pole fall and swing: about 327 +- 64 (std over episodes) of the
-    # 1000 a balanced pole earns. 8 seeds of this job at 8000 steps: 667, 690, 684, 602, 559,
-    # 583, 557, 645 (mean 623, std 55): the 2-seed mean has a standard error of 39, and the bar
-    # of 470 is 3.9 of them below 623 and 9 of a random policy's standard errors above 327.
+    # 1000 a balanced pole earns. 8 seeds of this job at 8000 steps, with the gates'
+    # shared-latent Q (the default since 2026-12-21): 641, 706, 780, 622, 534, 632, 623, 712
+    # (mean 656, std 75; docs/results/runs/cartpole-balance-gem-cpu-tiny-shared-latent-q-8-seeds),
+    # without it 623 (std 55): the 2-seed mean has a standard error of 53, and the bar of 470
+    # is 3.5 of them below 656 and 9 of a random policy's standard errors above 327.
     _assert_learned(_final_returns(trained_gem, GEM_SEEDS), bar=470.0, spread=55)
 
 
