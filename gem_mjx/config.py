@@ -68,10 +68,10 @@ class ModelConfig:
     log_std_min: float = -3.0
     log_std_max: float = 1.0
     # "bfloat16": matmuls in bf16 (float32 parameters and accumulation, float32 everywhere else).
-    # "auto", resolved by `load`: bfloat16 on a GPU (20% less time per env step on an H100, and
-    # a GPU learning check level with float32, PERFORMANCE.md), float32 elsewhere (the CPU has
-    # no fast bf16 matmuls).
-    matmul_dtype: str = "auto"
+    # Not the default: bf16 Q values flip 16% of the bc gate's and 9% of the reg gate's
+    # decisions (benchmarks/gate_precision.py), and the reg gate's temperature on h1hand is
+    # 1/61 of a reward unit. planner.plan_matmul_dtype=bfloat16 keeps losses and gates float32.
+    matmul_dtype: str = "float32"
     # TD-MPC2's termination head: predicts from each latent whether the episode terminated on
     # reaching it (binary cross-entropy on `terminated`, optim.termination_coef), and planning
     # stops rewards and the bootstrap after the first predicted termination (> 0.5). None: on
@@ -194,9 +194,10 @@ class GatingConfig:
     bc_lambda: float | None = None
     # true: the gates' Q computes each latent's part of the first layer once for its 1 + N
     # actions (21% fewer update FLOPs for gem at 5M; 5.4% less time per env step on h1hand-walk
-    # on an H100, PERFORMANCE.md). Equal to the plain Q up to float rounding; twice 8 seeds of
-    # the tiny CPU cartpole-balance check and a 5M GPU check on cartpole-swingup (with bf16
-    # matmuls) learned as well as without it.
+    # on an H100, PERFORMANCE.md). Equal to the plain Q up to float rounding: in float32 both
+    # gates took the same decisions on 5,063 replayed targets of a trained tiny agent
+    # (benchmarks/gate_precision.py), and twice 8 seeds of the tiny CPU cartpole-balance
+    # check learned as well as without it.
     shared_latent_q: bool = True
 
 
@@ -567,25 +568,7 @@ def load(overrides: Sequence[str] | Mapping[str, Any] = (), base: Config | None 
         if (section, name) == ("model", "size"):
             cfg = _apply_model_size(cfg, str(raw))
         cfg = _apply(cfg, section, name, raw, "")
-    return _resolve_auto(cfg)
-
-
-def default_matmul_dtype(backend: str) -> str:
-    """What ``model.matmul_dtype=auto`` means on a JAX backend ("gpu", "cpu", "tpu")."""
-    return "bfloat16" if backend == "gpu" else "float32"
-
-
-def _backend() -> str:
-    import jax  # only here: the rest of this module works without initializing a backend
-
-    return jax.default_backend()
-
-
-def _resolve_auto(cfg: Config) -> Config:
-    """The backend-dependent defaults made concrete, so that config.yaml says what ran."""
-    if cfg.model.matmul_dtype != "auto":
-        return cfg
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, matmul_dtype=default_matmul_dtype(_backend())))
+    return cfg
 
 
 def _apply_model_size(cfg: Config, size: str) -> Config:
@@ -678,8 +661,8 @@ def validate(cfg: Config) -> Config:
             f"model.latent_dim ({cfg.model.latent_dim}) must be a multiple of model.simnorm_dim"
             f" ({cfg.model.simnorm_dim})"
         )
-    if cfg.model.matmul_dtype not in ("auto", "float32", "bfloat16"):
-        raise ConfigError(f"model.matmul_dtype must be auto, float32 or bfloat16, got '{cfg.model.matmul_dtype}'")
+    if cfg.model.matmul_dtype not in ("float32", "bfloat16"):
+        raise ConfigError(f"model.matmul_dtype must be float32 or bfloat16, got '{cfg.model.matmul_dtype}'")
     if cfg.planner.plan_matmul_dtype not in (None, "float32", "bfloat16"):
         raise ConfigError("planner.plan_matmul_dtype must be none, float32 or bfloat16, got"
                           f" '{cfg.planner.plan_matmul_dtype}'")

@@ -34,7 +34,6 @@ import numpy as np
 from flax import struct
 
 from gem_mjx import math as gm
-from gem_mjx import config as config_lib
 from gem_mjx.config import ModelConfig
 from gem_mjx.networks import MLP, Ensemble, NormedLinear, concat, simnorm_activation
 
@@ -127,11 +126,6 @@ class WorldModel:
     policy_roles: tuple[str, ...] = ("s",)
     q_roles: tuple[str, ...] = ("s",)
     termination: bool = False
-
-    def __post_init__(self):
-        if self.cfg.matmul_dtype == "auto":  # a ModelConfig built directly, not through config.load
-            dtype = config_lib.default_matmul_dtype(jax.default_backend())
-            object.__setattr__(self, "cfg", dataclasses.replace(self.cfg, matmul_dtype=dtype))
 
     @property
     def network(self) -> WorldModelNetwork:

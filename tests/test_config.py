@@ -28,8 +28,7 @@ def test_model_sizes_select_tdmpc2_dimensions():
     assert (big.model.enc_dim, big.model.mlp_dim, big.model.latent_dim, big.model.num_enc_layers) == (1024, 1024, 768, 3)
     small = config.load(["model.size=1M", "latent_dim=64"])
     assert small.model.num_q == 2 and small.model.latent_dim == 64
-    # 5M is the dataclass defaults (whose matmul dtype "auto" load resolves for the backend).
-    assert dataclasses.replace(config.load(["size=5M"]).model, matmul_dtype="auto") == Config().model
+    assert config.load(["size=5M"]).model == Config().model
     with pytest.raises(ConfigError, match="unknown model size '3M'; valid sizes: 19M, 1M, 48M, 5M"):
         config.load(["size=3M"])
 
@@ -153,34 +152,21 @@ def test_saved_config_with_unknown_key_is_rejected(tmp_path):
 
 
 def test_matmul_dtype_is_validated():
-    with pytest.raises(config.ConfigError, match="model.matmul_dtype must be auto, float32 or bfloat16, got 'float16'"):
+    with pytest.raises(config.ConfigError, match="model.matmul_dtype must be float32 or bfloat16, got 'float16'"):
         config.validate(config.load(["preset=tiny", "matmul_dtype=float16"]))
 
 
-@pytest.mark.parametrize("backend", ["gpu", "cpu"])
-def test_readme_states_the_default_job(backend, monkeypatch):
+def test_readme_states_the_default_job():
     """The README's sentence on `gem-mjx train` without arguments names the defaults a GPU
-    job gets (and the CPU's matmul dtype); a change of default must change the sentence too."""
+    job gets (the same on a CPU); a change of default must change the sentence too."""
     readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
     found = re.search(r"Without arguments it is the full-size job: GEM-MPC, (\S+) parameters, `([\w-]+)`, "
-                      r"(\d+) envs, (\d+)M steps, (\w+) matmuls on a GPU \((\w+) on a CPU\) and the gates' "
-                      r"shared-latent Q \(`gating.shared_latent_q=(\w+)`\)", readme)
+                      r"(\d+) envs, (\d+)M steps, (\w+) matmuls, the gates' shared-latent Q "
+                      r"\(`gating.shared_latent_q=(\w+)`\), a job for a GPU", readme)
     assert found, "README no longer states the default job in the expected sentence"
-    size, task, num_envs, million_steps, gpu_dtype, cpu_dtype, shared = found.groups()
-    monkeypatch.setattr(config, "_backend", lambda: backend)
+    size, task, num_envs, million_steps, dtype, shared = found.groups()
     cfg = config.load([])
     assert (cfg.train.algo, cfg.model.size, cfg.env.task) == ("gem", size, task)
-    assert (cfg.env.num_envs, cfg.train.steps) == (int(num_envs), int(million_steps) * 10**6)
-    dtype = {"gpu": gpu_dtype, "cpu": cpu_dtype}[backend]
-    assert cfg.model.matmul_dtype == {"bf16": "bfloat16"}.get(dtype, dtype)
+    assert (cfg.env.num_envs, cfg.train.steps, cfg.model.matmul_dtype) == (int(num_envs), int(million_steps) * 10**6,
+                                                                           dtype)
     assert cfg.gating.shared_latent_q == (shared == "true")
-
-
-def test_auto_matmul_dtype_is_resolved_where_the_model_is_built():
-    # config.yaml records what ran; a ModelConfig built directly resolves where it is used.
-    assert config.load([]).model.matmul_dtype == "float32"  # this suite runs on the CPU
-    assert config.load(["matmul_dtype=bfloat16"]).model.matmul_dtype == "bfloat16"
-    assert config.ModelConfig().matmul_dtype == "auto"
-    from gem_mjx.world_model import WorldModel
-
-    assert WorldModel(config.ModelConfig(), 5, 2).cfg.matmul_dtype == "float32"
