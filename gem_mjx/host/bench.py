@@ -287,9 +287,9 @@ def matmul_gflop(lowered) -> float:
     """FLOPs of the matmuls (``dot_general``) of a lowered, loop-free computation, in GFLOP:
     2 * output size * contracted size each, read from its StableHLO, every function counted
     once per call and the branches of a ``lax.cond`` (lazy reanalyze) left out. The same on
-    every backend: XLA's own cost analysis of a GPU program leaves out the matmuls it hands
-    to cuBLAS (it counted a tenth of the plan's FLOPs on an H200). The matmuls are 98% of
-    the CPU cost analysis's count for gem's plan and update at the 5M model."""
+    every backend: XLA's own cost analysis of the compiled GPU program counted a thirteenth
+    of the plan's matmul FLOPs on an H200 (the cuBLAS calls, most likely). The matmuls are
+    98% of the CPU cost analysis's count for gem's plan and update at the 5M model."""
     own, calls = {}, {}
     name, depth, branch_depths = None, 0, []  # brace depths at which cond branches opened
     for line in lowered.as_text().splitlines():
