@@ -1,7 +1,6 @@
 """The benchmarks (host/bench.py, benchmarks/matrices/): the kernel count read from compiled HLO
 follows the program, matmul FLOPs are counted per call, the gates' shared-latent Q cuts the
-update's FLOPs, and every line of the
-GPU benchmark matrices is a valid command. (That the shared-latent Q equals the plain Q and
+update's FLOPs, and every line of the GPU benchmark matrices is a valid command. (That the shared-latent Q equals the plain Q and
 that bf16 matmuls change only the matmuls is tested in test_world_model.py and
 test_planner.py.)"""
 
@@ -44,10 +43,7 @@ def test_matmul_flops_are_counted_per_call_from_the_stablehlo():
     from gem_mjx.train import make_env, make_train
 
     cfg = config_lib.validate(config_lib.load(["preset=tiny", "algo=gem", "task=cartpole-balance"]))
-    trainer = make_train(cfg, make_env(cfg))
-    sc = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape[1:], a.dtype), trainer.carry_shapes().seeds)
-    one = lambda agent, replay, key: trainer.stages["update"](agent, replay, 1, key)[0]  # noqa: E731
-    update = jax.jit(one).lower(sc.agent, sc.replay, jax.random.PRNGKey(0))
+    update = bench.lowered_stages(make_train(cfg, make_env(cfg)))[1]
     xla = update.cost_analysis()
     xla = (xla[0] if isinstance(xla, (list, tuple)) else xla)["flops"] / 1e9
     assert 0.5 * xla < bench.matmul_gflop(update) <= xla

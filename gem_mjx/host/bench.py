@@ -273,7 +273,7 @@ def _median_time(compiled, args, repeats: int) -> float:
     return statistics.median(times)
 
 
-_FUNC = re.compile(r"^\s*func\.func (?:public |private )?@([\w.$-]+)\(", re.M)
+_FUNC = re.compile(r"\s*func\.func (?:public |private )?@([\w.$-]+)\(")
 _DOT = re.compile(r"stablehlo\.dot_general.*?contracting_dims = \[([\d, ]*)\] x \[[\d, ]*\].*?"
                   r": \(tensor<([^>]*)>, tensor<[^>]*>\) -> tensor<([^>]*)>")
 _CALL = re.compile(r"call @([\w.$-]+)\(")
@@ -396,12 +396,9 @@ def bench_stages(trainer, carry, scan_step_ms: float, repeats: int = 5, calls: i
                       plan_gflop=plan_gflop, update_gflop=update_gflop, update_kernels=count_kernels(vmapped))
 
 
-def stage_gflops(trainer) -> tuple[float, float]:
-    """Matmul GFLOP of one batched plan (num_envs envs) and of one update, per seed.
-
-    Lowered from the carry's shapes (nothing is allocated or compiled), loop-free: the
-    planner's iterations unrolled.
-    """
+def lowered_stages(trainer) -> tuple:
+    """One batched plan (num_envs envs) and one update of one seed, lowered from the carry's
+    shapes (nothing is allocated or compiled), loop-free: the planner's iterations unrolled."""
     from gem_mjx.train import make_train
 
     cfg = trainer.cfg
@@ -409,9 +406,15 @@ def stage_gflops(trainer) -> tuple[float, float]:
                           trainer.env).stages
     sc = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), trainer.carry_shapes().seeds)
     key = jax.random.PRNGKey(2)
-    plan = matmul_gflop(jax.jit(unrolled["act"]).lower(sc.agent, sc.env_state.obs, sc.plan_mean, key))
+    plan = jax.jit(unrolled["act"]).lower(sc.agent, sc.env_state.obs, sc.plan_mean, key)
     one = lambda agent, replay, key: trainer.stages["update"](agent, replay, 1, key)[0]  # noqa: E731
-    return plan, matmul_gflop(jax.jit(one).lower(sc.agent, sc.replay, key))
+    return plan, jax.jit(one).lower(sc.agent, sc.replay, key)
+
+
+def stage_gflops(trainer) -> tuple[float, float]:
+    """Matmul GFLOP of one batched plan and of one update, per seed (:func:`lowered_stages`)."""
+    plan, update = lowered_stages(trainer)
+    return matmul_gflop(plan), matmul_gflop(update)
 
 
 # ----------------------------------------------------------------------------- hardware
