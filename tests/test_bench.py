@@ -20,6 +20,20 @@ def test_kernel_count_follows_the_program():
     assert many - few >= 10  # one more kernel per dependent matmul
 
 
+def test_traffic_counts_each_ops_operands_and_output_and_only_the_gathered_replay_rows():
+    import jax
+    import jax.numpy as jnp
+
+    x, w = jnp.ones((128, 64)), jnp.ones((64, 32))
+    ops = bench.entry_traffic(jax.jit(lambda x, w: x @ w).lower(x, w).compile())
+    assert sum(b for b, _, _ in ops) == 4 * (128 * 64 + 64 * 32 + 128 * 32)
+    elementwise = bench.entry_traffic(jax.jit(lambda x: jnp.sin(x) + 1.0).lower(x).compile())
+    assert sum(b for b, _, _ in elementwise) == 2 * 4 * 128 * 64  # one fused kernel: read x, write
+    replay, rows = jnp.ones((10_000, 8)), jnp.arange(4)
+    gather = bench.entry_traffic(jax.jit(lambda replay, rows: replay[rows] * 2.0).lower(replay, rows).compile())
+    assert 4 * 4 * 8 <= sum(b for b, _, _ in gather) <= 4 * 4 * 8 * 2 + 64  # not the 320 kB replay
+
+
 def test_matmul_flops_are_counted_per_call_from_the_stablehlo():
     import jax
     import jax.numpy as jnp

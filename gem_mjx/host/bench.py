@@ -417,6 +417,40 @@ def stage_gflops(trainer) -> tuple[float, float]:
     return matmul_gflop(plan), matmul_gflop(update)
 
 
+_BYTES_PER_ELEMENT = {"f64": 8, "s64": 8, "u64": 8, "f32": 4, "s32": 4, "u32": 4, "bf16": 2, "f16": 2,
+                      "s8": 1, "u8": 1, "pred": 1}
+_ARRAY = re.compile(r"\b(" + "|".join(_BYTES_PER_ELEMENT) + r")\[([0-9,]*)\]")
+_INSTRUCTION = re.compile(r"\s*(?:ROOT )?%([\w.\-]+) = (.+?) ([a-z][\w\-]*)\((.*)")
+_NO_TRAFFIC = ("parameter", "constant", "get-tuple-element", "tuple", "bitcast")
+
+
+def _array_bytes(shape: str) -> int:
+    return sum(math.prod(int(d) for d in dims.split(",") if d) * _BYTES_PER_ELEMENT[dtype]
+               for dtype, dims in _ARRAY.findall(shape))
+
+
+def entry_traffic(compiled) -> list[tuple[int, str, str]]:
+    """(bytes, shape, source op name) of each op of the compiled entry computation, largest
+    first: its output plus its operands, what one kernel of it reads and writes. A parameter
+    named ``replay*`` counts 0 as an operand: a gather reads only the rows it outputs."""
+    text = compiled.as_text()
+    sizes = {}
+    for line in text.splitlines():
+        if (m := _INSTRUCTION.match(line)) is not None:
+            replay = m.group(3) == "parameter" and m.group(1).startswith("replay")
+            sizes[m.group(1)] = 0 if replay else _array_bytes(m.group(2).split("{")[0])
+    ops = []
+    for line in text[text.index("\nENTRY"):].splitlines():
+        m = _INSTRUCTION.match(line)
+        if m is None or m.group(3) in _NO_TRAFFIC:
+            continue
+        operands = re.findall(r"%([\w.\-]+)", m.group(4).split(")", 1)[0])
+        source = re.search(r'op_name="([^"]+)"', line)
+        ops.append((sizes[m.group(1)] + sum(sizes.get(o, 0) for o in operands), m.group(2).split("{")[0],
+                    source.group(1) if source else "?"))
+    return sorted(ops, reverse=True)
+
+
 # ----------------------------------------------------------------------------- hardware
 
 
