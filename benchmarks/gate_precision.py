@@ -95,12 +95,11 @@ def plan_precision(cfg, trainer, seed, params, gates, trials: int = 8, batch: in
         z = model.encode(params, sample.obs[0])
         means, log_stds = model.pi(params, z[None])
         real = np.asarray(sample.planned[0])
-        base = None
-        for name, (dtype, key_shift) in settings.items():
-            result = plan[dtype](z, jax.random.fold_in(key, 11 + key_shift))
+        results = {name: plan[dtype](z, jax.random.fold_in(key, 11 + key_shift))
+                   for name, (dtype, key_shift) in settings.items()}
+        base = results["float32"]
+        for name, result in results.items():
             target = acting.plan_target_mean(result, cfg)
-            if base is None:
-                base = result
             distance.setdefault(name, []).append(np.median(
                 np.abs(np.asarray(target - acting.plan_target_mean(base, cfg))) / np.asarray(base.std[:, 0]), axis=-1)[real])
             selected.setdefault(name, []).append(np.asarray(result.selected != base.selected)[real])
@@ -117,7 +116,6 @@ def plan_precision(cfg, trainer, seed, params, gates, trials: int = 8, batch: in
             got, base = np.concatenate(passed[(role, name)]), np.concatenate(passed[(role, "float32")])
             print(f"| {name} | {role} | {got.size} | {got.mean():.4f} | {np.mean(got != base):.4f}"
                   f" | {np.mean(np.concatenate(selected[name])):.4f} | {np.median(np.concatenate(distance[name])):.4f} |")
-
 
 
 if __name__ == "__main__":

@@ -1,12 +1,12 @@
-"""Memory traffic of one update, estimated from its compiled CPU program (no device needed):
+"""Memory traffic of one update, estimated from its compiled program (on the CPU, no device needed):
 XLA's bytes-accessed total, and the ops that move the most bytes (`bench.entry_traffic`:
 each op's output plus its operands, what one kernel reads and writes), with their shapes and
 where in the model they come from.
 
     PYTHONPATH=$PWD python benchmarks/update_traffic.py algo=gem task=h1hand-walk size=5M num_envs=16
 
-TOP=N (default 25) ops are listed. The CPU's fusion is not the GPU's, so the figures estimate
-what a GPU update moves, they are not a GPU measurement. XLA's total counts the whole replay
+TOP=N (default 25) ops are listed. On a GPU machine it compiles for the GPU; the CPU's fusion is
+not the GPU's, so CPU figures estimate what a GPU update moves, they are not a GPU measurement. XLA's total counts the whole replay
 as the operand of each gather from it; the ops' sum counts the rows gathered.
 """
 
