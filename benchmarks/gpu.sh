@@ -40,7 +40,9 @@
 #   "cartpole-gem=algo=gem task=cartpole-swingup seeds=3 steps=100000;cartpole-tdmpc2=algo=tdmpc2 ..."
 # Each run is `gem-mjx train ARGS run_dir=/tmp/gem_runs/NAME progress=false`, started with
 # setsid so that it outlives this command, its output in /tmp/gem_runs/NAME.log. The runs share
-# the GPU (no memory preallocation).
+# the GPU (no memory preallocation). DEADLINE=SECONDS sends each run SIGINT after that long: it
+# finishes its chunk, checkpoints and writes summary.json, so a run sized too long for the
+# machine's time still ends with its metrics.
 #
 # start SUB ARGS: for a sequence longer than one device call (the machine stays warm between
 # calls): `gpu.sh SUB ARGS` with setsid, OUT=/tmp/detached; wait [SECONDS] (default 540) waits
@@ -136,16 +138,17 @@ learn_start() {
   [ -n "$spec" ] || { echo "usage: gpu.sh learn-start \"NAME=TRAIN ARGS;NAME2=TRAIN ARGS\"" >&2; exit 2; }
   ensure_installed
   mkdir -p /tmp/gem_runs
-  local runs run name args
+  local runs run name args deadline=()
+  [ -n "${DEADLINE:-}" ] && deadline=(timeout -s INT -k 120 "$DEADLINE")
   IFS=';' read -ra runs <<< "$spec"
   for run in "${runs[@]}"; do
     name=${run%%=*}; args=${run#*=}
     # No preallocation: the runs share one GPU's memory.
     # shellcheck disable=SC2086  # the train arguments are a word list
-    setsid nohup env XLA_PYTHON_CLIENT_PREALLOCATE=false \
+    setsid nohup "${deadline[@]}" env XLA_PYTHON_CLIENT_PREALLOCATE=false \
       python3 -m gem_mjx.cli train $args run_dir=/tmp/gem_runs/$name progress=false \
       > /tmp/gem_runs/$name.log 2>&1 < /dev/null &
-    echo "started $name: $args"
+    echo "started $name: $args${DEADLINE:+ (SIGINT after $DEADLINE s)}"
   done
 }
 
