@@ -24,7 +24,8 @@
 # another in the file's order, with JAX's compilation cache in /tmp/jax_cache; the log is
 # $OUT/matrix_NAME.log and ends with every line's table row. HARDWARE= (empty) skips
 # `gem-mjx bench hardware`; LINES=K runs only the first K lines. tests/test_bench.py checks
-# that every line is a valid command.
+# that every line is a valid command. RUNS_FIRST=SECONDS waits (at most that long, then stops
+# them with SIGINT) for the training runs of learn-start before the first timed line.
 # PRECOMPILE=N first compiles every line's training chunk (`compile_only=true`) in N processes
 # at once into the cache, then times the lines one after another: the compiles run on the CPU
 # (and autotune on the GPU), so they never overlap a timed line.
@@ -96,6 +97,13 @@ matrix() {
                env $envs python3 -m gem_mjx.cli bench train $args compile_only=true 2>&1 | tail -1 | sed "s/^/[$label] /"' _ {} \
       | tee -a "$log"
     echo "compiled every line in $(( SECONDS - start )) s" | tee -a "$log"
+  fi
+  # RUNS_FIRST=SECONDS: training runs started by learn-start (e.g. while the lines compiled)
+  # end first, at most that long, so that they never share the GPU with a timed line.
+  if [ -n "${RUNS_FIRST:-}" ]; then
+    learn_wait "$RUNS_FIRST" > /dev/null
+    pkill -INT -f "gem_mjx.cli train"  # one still training finishes its chunk and checkpoints
+    learn_wait 180 | tee -a "$log"
   fi
   while IFS='|' read -r label envs args; do
     [ -n "$label" ] || continue  # an empty matrix
