@@ -43,7 +43,7 @@
 # setsid so that it outlives this command, its output in /tmp/gem_runs/NAME.log. The runs share
 # the GPU (no memory preallocation). DEADLINE=SECONDS sends each run SIGINT after that long: it
 # finishes its chunk, checkpoints and writes summary.json, so a run sized too long for the
-# machine's time still ends with its metrics.
+# machine's time still ends with its metrics (one still compiling exits without any).
 #
 # start SUB ARGS: for a sequence longer than one device call (the machine stays warm between
 # calls): `gpu.sh SUB ARGS` with setsid, OUT=/tmp/detached; wait [SECONDS] (default 540) waits
@@ -102,7 +102,9 @@ matrix() {
   # end first, at most that long, so that they never share the GPU with a timed line.
   if [ -n "${RUNS_FIRST:-}" ]; then
     learn_wait "$RUNS_FIRST" > /dev/null
-    pkill -INT -f "gem_mjx.cli train"  # one still training finishes its chunk and checkpoints
+    # One still training finishes its chunk and checkpoints. Only the Python processes: a
+    # DEADLINE's timeout would pass the signal on, and a second SIGINT aborts a run.
+    pkill -INT -f "^[^ ]*python[0-9.]* -m gem_mjx.cli train"
     learn_wait 180 | tee -a "$log"
   fi
   while IFS='|' read -r label envs args; do
