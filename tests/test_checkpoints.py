@@ -280,3 +280,16 @@ def test_record_plays_the_latest_checkpoint_of_each_seed(runs, tmp_path):
         assert not all(np.allclose(a, b) for a, b in zip(jax.tree.leaves(params[seed]), jax.tree.leaves(fresh)))
     # each seed's own trained networks, not one seed's twice
     assert not all(np.allclose(a, b) for a, b in zip(jax.tree.leaves(params[0]), jax.tree.leaves(params[1])))
+
+
+def test_interrupt_before_training_says_nothing_was_trained(tmp_path):
+    def interrupt(carry):  # Ctrl-C while the job is still being set up
+        raise KeyboardInterrupt
+
+    messages = []
+    run_dir = tmp_path / "early"
+    with pytest.raises(KeyboardInterrupt):
+        loop.train(config.load(ARGS + ["steps=100", f"run_dir={run_dir}"]), echo=messages.append,
+                   prepare_carry=interrupt)
+    assert any(m.startswith("interrupted before training began") and str(run_dir) in m for m in messages), messages
+    assert not (run_dir / "metrics.jsonl").exists() and (run_dir / "config.yaml").exists()

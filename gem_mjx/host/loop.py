@@ -65,10 +65,15 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
         check_disk(trainer, Path(cfg.logging.run_dir) if cfg.logging.run_dir else Path("runs"), echo, memory)
         run_dir, start_step = run_dir_lib.prepare_run_dir(cfg, overwrite), None
     job = _Job(cfg, trainer, run_dir, echo)
-    if start_step is not None:
-        job.restore(start_step)
-    else:
-        job.start(prepare_carry)
+    try:
+        if start_step is not None:
+            job.restore(start_step)
+        else:
+            job.start(prepare_carry)
+    except KeyboardInterrupt:  # before the stop flag's handler: say what the run dir holds
+        echo(f"interrupted before training went on: {run_dir} is as it was" if start_step is not None
+             else f"interrupted before training began: nothing was trained; {run_dir} holds only its config")
+        raise
     job.open_metrics()
     bar = _Progress(job.chunks * job.steps_per_chunk, cfg.logging.progress if progress is None else progress)
     try:
