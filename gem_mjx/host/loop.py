@@ -72,7 +72,7 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
             job.start(prepare_carry)
     except KeyboardInterrupt:  # before the stop flag's handler: say what the run dir holds
         echo(f"interrupted before training went on: {run_dir} is as it was" if start_step is not None
-             else f"interrupted before training began: nothing was trained; {run_dir} holds only its config")
+             else f"interrupted before training began: nothing was trained; {run_dir} holds its config and no checkpoint")
         raise
     job.open_metrics()
     bar = _Progress(job.chunks * job.steps_per_chunk, cfg.logging.progress if progress is None else progress)
