@@ -70,7 +70,7 @@ class ModelConfig:
     # "bfloat16": matmuls in bf16 (float32 parameters and accumulation, float32 everywhere else).
     # Not the default: bf16 Q values flip 16% of the bc gate's and 9% of the reg gate's
     # decisions (benchmarks/gate_precision.py), and the reg gate's temperature on h1hand is
-    # 1/61 of a reward unit. planner.plan_matmul_dtype=bfloat16 keeps losses and gates float32.
+    # 1/61 of a reward unit. The plan alone is in bf16 (planner.plan_matmul_dtype).
     matmul_dtype: str = "float32"
     # TD-MPC2's termination head: predicts from each latent whether the episode terminated on
     # reaching it (binary cross-entropy on `terminated`, optim.termination_coef), and planning
@@ -96,8 +96,10 @@ class PlannerConfig:
     # Unroll the MPPI iteration loop instead of a lax.scan (the horizon loop is always unrolled).
     unroll_iterations: bool = False
     # Matmul dtype of the world model while planning (acting and reanalyze); none: model.matmul_dtype.
-    # "bfloat16" plans with bf16 matmuls while the updates keep the model's dtype.
-    plan_matmul_dtype: str | None = None
+    # bf16 plans while every loss and gate stays in the model's dtype: on an H200 10-15% less
+    # wall time at 3-8 seeds with the gate rates of float32 (PERFORMANCE.md, Learning checks).
+    # The CPU presets plan in float32: bf16 matmuls are slower on a CPU.
+    plan_matmul_dtype: str | None = "bfloat16"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -161,11 +161,15 @@ def test_readme_states_the_default_job():
     job gets (the same on a CPU); a change of default must change the sentence too."""
     readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
     found = re.search(r"Without arguments it is the full-size job: GEM-MPC, (\S+) parameters, `([\w-]+)`, "
-                      r"(\d+) envs, (\d+)M steps, (\w+) matmuls, the gates' shared-latent Q "
-                      r"\(`gating.shared_latent_q=(\w+)`\), a job for a GPU", readme)
+                      r"(\d+) envs, (\d+)M steps, (\w+) matmuls with the plan's in \w+ "
+                      r"\(`planner.plan_matmul_dtype=(\w+)`\), the gates' shared-latent Q "
+                      r"\(`gating.shared_latent_q=(\w+)`\), a job for a GPU; `preset=cpu` .* which plans in "
+                      r"(\w+)", readme)
     assert found, "README no longer states the default job in the expected sentence"
-    size, task, num_envs, million_steps, dtype, shared = found.groups()
+    size, task, num_envs, million_steps, dtype, plan_dtype, shared, cpu_plan_dtype = found.groups()
+    assert config.load(["preset=cpu"]).planner.plan_matmul_dtype == cpu_plan_dtype
     cfg = config.load([])
+    assert cfg.planner.plan_matmul_dtype == plan_dtype
     assert (cfg.train.algo, cfg.model.size, cfg.env.task) == ("gem", size, task)
     assert (cfg.env.num_envs, cfg.train.steps, cfg.model.matmul_dtype) == (int(num_envs), int(million_steps) * 10**6,
                                                                            dtype)

@@ -15,6 +15,8 @@ planner:
   extra_iterations_large_action: 0
   num_elites: 8
   num_pi_trajs: 4
+  # bf16 matmuls are slower on a CPU (preset=cpu: 25.9 against 21.9 ms per env step).
+  plan_matmul_dtype: float32
 agent:
   # Decentralized MPPI: each branch gets 32 of the 64 candidates, 4 from its policy, 8 elites.
   branch_pi_trajs: 4

@@ -17,6 +17,8 @@ planner:
   extra_iterations_large_action: 0
   num_elites: 4
   num_pi_trajs: 2
+  # bf16 matmuls are slower on a CPU (preset=cpu: 25.9 against 21.9 ms per env step).
+  plan_matmul_dtype: float32
 gating:
   n_bc: 4
   n_reg: 4
