@@ -60,7 +60,7 @@ def main(args):
                 for share in (False, True):
                     passed = gating.passes(typed, params, z, batch.plan_mean, means[i], log_stds[i],
                                            agent_lib.GATE_Q_ROLE[role], dataclasses.replace(spec, share_latent=share),
-                                           jax.random.fold_in(key, 7))
+                                           jax.random.fold_in(key, 7)).passed
                     decisions.setdefault((role, dtype, share), []).append(np.asarray(passed)[real])
     print(f"gem, {cfg.env.task}, preset=cpu, {steps} steps; gate temperatures "
           + ", ".join(f"{role} {spec.lam:g}" for role, spec in gates.items()))
@@ -106,7 +106,7 @@ def plan_precision(cfg, trainer, seed, params, gates, trials: int = 8, batch: in
             for role, spec in gates.items():
                 i = model.policy_roles.index(role)
                 ok = gating.passes(model, params, z[None], target[None], means[i], log_stds[i],
-                                   agent_lib.GATE_Q_ROLE[role], spec, jax.random.fold_in(key, 7))
+                                   agent_lib.GATE_Q_ROLE[role], spec, jax.random.fold_in(key, 7)).passed
                 passed.setdefault((role, name), []).append(np.asarray(ok)[0][real])
     print("| plan | gate | targets | pass rate | decisions unlike the float32 plan's | branch selection unlike"
           " | median target distance / plan std |")

@@ -142,8 +142,8 @@ def policy_losses(model: WorldModel, params, zs, batch: Batch, scales: dict, key
     horizon = batch.action.shape[0]  # the stored plans were made at zs[:horizon]
     planned = {role: (dist[role][0][:horizon], dist[role][1][:horizon]) for role in ("reg", "bc") if role in roles}
     gates, gate_keys = gates_of(cfg, model), {"reg": key_reg, "bc": key_bc_gate}
-    passed = {role: gating.passes(model, losses.detach_qs(params), zs[:horizon], batch.plan_mean, *planned[role],
-                                  GATE_Q_ROLE[role], gates[role], gate_keys[role]) for role in planned}
+    gated = {role: gating.passes(model, losses.detach_qs(params), zs[:horizon], batch.plan_mean, *planned[role],
+                                 GATE_Q_ROLE[role], gates[role], gate_keys[role]) for role in planned}
     loss, metrics, new_scales = 0.0, {}, dict(scales)
     if "s" in roles:
         valid = jnp.concatenate([jnp.ones_like(batch.mask[:1]), batch.mask], axis=0)  # z_0 is always observed
@@ -153,11 +153,11 @@ def policy_losses(model: WorldModel, params, zs, batch: Batch, scales: dict, key
             entropy_coef=entropy_coef, kl_coef=a.kl_coef)
         loss, metrics = loss + loss_s, {**metrics, **m}
     if "reg" in roles:
-        loss_reg, m = losses.pi_reg_loss(model, planned["reg"], batch, passed["reg"], rho=o.rho)
+        loss_reg, m = losses.pi_reg_loss(model, planned["reg"], batch, gated["reg"], rho=o.rho)
         loss, metrics = loss + a.reg_coef * loss_reg, {**metrics, **m}
     if "bc" in roles:
         loss_bc, (new_scales["kl_scale"], m) = losses.pi_bc_loss(
-            model, planned["bc"], batch, passed["bc"], scales["kl_scale"], key_entropy, rho=o.rho, tau=o.tau,
+            model, planned["bc"], batch, gated["bc"], scales["kl_scale"], key_entropy, rho=o.rho, tau=o.tau,
             divergence=a.bc_divergence, entropy_coef=a.bc_entropy_coef, kl_scaled=a.bc_kl_scale)
         loss, metrics = loss + a.bc_coef * loss_bc, {**metrics, **m}
     metrics["loss/policies"] = loss

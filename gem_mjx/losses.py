@@ -253,24 +253,24 @@ def distillation_targets(model: WorldModel, batch: Batch):
     return mean, jnp.exp(log_std), batch.mask * batch.planned
 
 
-def pi_reg_loss(model: WorldModel, dist, batch: Batch, passed, *, rho: float):
+def pi_reg_loss(model: WorldModel, dist, batch: Batch, gate: gating.GateResult, *, rho: float):
     """pi_reg (eq:fkl_loss): KL(pi_P || pi_reg) to the stored plans of the H transitions, mean
-    over the action, over the targets that are valid and pass eq:reg_gating (``passed``
-    bool[H, B], from :func:`gating.passes`: raw Q_s, samples of pi_reg). ``dist``: pi_reg's
+    over the action, over the targets that are valid and pass eq:reg_gating (``gate``, from
+    :func:`gating.passes`: raw Q_s, samples of pi_reg; passed bool[H, B]). ``dist``: pi_reg's
     (mean, log_std) float[H, B, A] at the latents the plans were made at. Returns (loss, metrics)."""
     mean, log_std = dist
     plan_mu, plan_sigma, targets = distillation_targets(model, batch)
     fkl = forward_kl_to_plan(plan_mu, plan_sigma, mean, log_std)  # [H, B]
-    loss = rho_mean(fkl, passed * targets, rho)
+    loss = rho_mean(fkl, gate.passed * targets, rho)
     return loss, {"loss/pi_reg": loss, "kl/reg_plan": masked_mean(fkl, targets),
-                  **gating.count_metrics("reg", passed, targets)}
+                  **gating.count_metrics("reg", gate, targets)}
 
 
-def pi_bc_loss(model: WorldModel, dist, batch: Batch, passed, kl_scale, key, *, rho: float, tau: float,
+def pi_bc_loss(model: WorldModel, dist, batch: Batch, gate: gating.GateResult, kl_scale, key, *, rho: float, tau: float,
                divergence: str, entropy_coef: float, kl_scaled: bool):
     """pi_bc (eq:rkl_loss): KL(pi_bc || pi_P) (``divergence="forward"``: KL(pi_P || pi_bc)) to the
     stored plans, mean over the action, over the targets that are valid and pass eq:bc_gating
-    (``passed`` bool[H, B], from :func:`gating.passes`: raw Q_bc, samples of pi_bc). ``dist``:
+    (``gate``, from :func:`gating.passes`: raw Q_bc, samples of pi_bc). ``dist``:
     pi_bc's (mean, log_std) float[H, B, A] at the latents the plans were made at. BMPC:
     ``kl_scaled`` divides the KL by its own running 5-95 percentile range ``kl_scale``
     (updated on the first step's valid targets) and ``entropy_coef`` adds TD-MPC2's scaled
@@ -289,7 +289,7 @@ def pi_bc_loss(model: WorldModel, dist, batch: Batch, passed, kl_scale, key, *, 
         metrics["pi_bc/kl_scale"] = kl_scale
     if entropy_coef > 0:
         per_step = per_step - entropy_coef * model.sample(mean, log_std, key).scaled_entropy
-    loss = rho_mean(per_step, passed * targets, rho)
+    loss = rho_mean(per_step, gate.passed * targets, rho)
     metrics.update({"loss/pi_bc": loss, "kl/bc_plan": masked_mean(kl, targets), "pi_bc/log_std": jnp.mean(log_std),
-                    **gating.count_metrics("bc", passed, targets)})
+                    **gating.count_metrics("bc", gate, targets)})
     return loss, (kl_scale, metrics)

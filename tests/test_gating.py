@@ -68,14 +68,29 @@ def test_gate_rates_weight_the_updates_of_a_log_interval_by_their_targets():
     # Two updates: 1 of 4 targets passed, then 3 of 3; the interval's rate is 4 / 7, not the
     # mean of 1/4 and 1. An update with no target (seed-phase rows only) adds nothing, and an
     # interval without any target has no rate (NaN, logged as null).
-    first = gating.count_metrics("bc", jnp.array([True, False, False, False, True]), jnp.array([1, 1, 1, 1, 0]))
-    second = gating.count_metrics("bc", jnp.array([True, True, True]), jnp.array([1.0, 1.0, 1.0]))
-    empty = gating.count_metrics("bc", jnp.array([True, True]), jnp.zeros(2))
+    # The statistics average the same way: over the interval's targets.
+    def result(passed, rank):
+        rank = jnp.asarray(rank, jnp.float32)
+        return gating.GateResult(jnp.array(passed), {"plan_rank": rank, "plan_advantage": 2 * rank,
+                                                      "sample_spread": rank + 1})
+
+    first = gating.count_metrics("bc", result([True, False, False, False, True], [0.5, 0.0, 0.0, 0.25, 9.0]),
+                                 jnp.array([1, 1, 1, 1, 0]))
+    second = gating.count_metrics("bc", result([True, True, True], [1.0, 1.0, 0.75]), jnp.array([1.0, 1.0, 1.0]))
+    empty = gating.count_metrics("bc", result([True, True], [1.0, 1.0]), jnp.zeros(2))
     assert all(gating.is_count(name) for name in first)
     sums = {k: first[k] + second[k] + empty[k] for k in first}
-    assert float(gating.rates(sums)["gate/bc_rate"]) == pytest.approx(4 / 7)
+    rates = gating.rates(sums)
+    assert float(rates["gate/bc_rate"]) == pytest.approx(4 / 7)
+    assert float(rates["gate/bc_plan_rank"]) == pytest.approx(3.5 / 7)
+    assert float(rates["gate/bc_plan_advantage"]) == pytest.approx(7 / 7)
+    assert float(rates["gate/bc_sample_spread"]) == pytest.approx(10.5 / 7)
     assert np.isnan(float(gating.rates(empty)["gate/bc_rate"]))
-    assert "gate/reg_rate" not in gating.rates(sums)
+    assert np.isnan(float(gating.rates(empty)["gate/bc_plan_rank"]))
+    assert "gate/reg_rate" not in rates
+    # An ungated policy (no Q evaluated) has counts but no statistics.
+    ungated = gating.rates(gating.count_metrics("reg", gating.GateResult(jnp.ones(3, bool), None), jnp.ones(3)))
+    assert set(ungated) == {"gate/reg_rate"} and float(ungated["gate/reg_rate"]) == 1.0
 
 
 @pytest.mark.parametrize("role,large", [("bc", False), ("s", True)])
@@ -102,7 +117,17 @@ def test_gate_of_the_update_matches_a_float64_reference(gem, role, large):
         rhs = np.exp(q_p / lam)
     want = lhs <= rhs
     passes = jax.jit(lambda *args: gating.passes(model, params, *args, role, gating.Gate(num, float(lam)), key))
-    got = np.asarray(passes(z, planner_action, mean, log_std))
+    result = passes(z, planner_action, mean, log_std)
+    got = np.asarray(result.passed)
+    # The gate's statistics against the same float64 values; a sample within float32 rounding
+    # of the plan's Q may rank either way.
+    stats = {name: np.asarray(value, np.float64) for name, value in result.stats.items()}
+    near_ties = (np.abs(q_i - q_p) <= 1e-5 * np.maximum(1.0, np.abs(q_p))).sum(0)
+    assert (np.abs(stats["plan_rank"] - (q_i < q_p).mean(0)) <= near_ties / num + 1e-7).all()
+    assert 0 < stats["plan_rank"].mean() < 1
+    scale = np.abs(q_i).max() + 1.0
+    np.testing.assert_allclose(stats["plan_advantage"], q_p - q_i.mean(0), atol=1e-5 * scale)
+    np.testing.assert_allclose(stats["sample_spread"], q_i.std(0), atol=1e-5 * scale)
     margin = np.abs(np.log(lhs) - np.log(rhs))
     decided = margin > 1e-3 * max(1.0, float(np.abs(q_p).max() / lam))  # float32 vs float64: leave ties out
     assert decided.mean() > 0.9

@@ -425,7 +425,7 @@ def test_gated_distillation_losses_average_over_the_targets_their_gates_pass(gem
         mean, log_std = dist(model, params, zs[:h], role)
         alone = gating.passes(model, params, zs[:h], batch.plan_mean, mean, log_std, agent.GATE_Q_ROLE[role],
                               gates[role], gate_keys[role])
-        passed = np.asarray(alone, np.float64)
+        passed = np.asarray(alone.passed, np.float64)
         assert 0 < (passed * targets).sum() < targets.sum(), role  # the gate decides something
         m, ls = np.asarray(mean, np.float64), np.asarray(log_std, np.float64)
         d = _np_kl(p_mu, p_ls, m, ls) if forward else _np_kl(m, ls, p_mu, p_ls)

@@ -13,6 +13,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gem_mjx import config
@@ -49,7 +50,7 @@ def test_variant_trains_with_finite_losses_and_gate_rates_in_unit_interval(runs,
     for key, values in last.items():
         if key.startswith(("loss/", "kl/", "value/", "grad_norm/")):
             assert all(math.isfinite(v) for v in values), (key, values)
-        if key.startswith("gate/"):
+        if key.startswith("gate/") and key.endswith(("_rate", "_plan_rank")):
             assert all(0.0 <= v <= 1.0 for v in values), (key, values)
     assert any(k.startswith("plan/value") for k in last)
 
@@ -66,11 +67,16 @@ def test_gem_plans_with_two_branches_and_logs_what_each_found(runs):
         assert key in last, key
     # The gates really gate: at this stage of learning, some stored plans pass and some fail.
     assert 0.0 < last["gate/bc_rate"][0] < 1.0 and 0.0 < last["gate/reg_rate"][0] < 1.0
+    # Their statistics are those of 16 samples' Q values: a rank in [0, 1], a spread >= 0.
+    for role in ("bc", "reg"):
+        assert 0.0 <= last[f"gate/{role}_plan_rank"][0] <= 1.0 and last[f"gate/{role}_sample_spread"][0] >= 0.0
+        assert np.isfinite(last[f"gate/{role}_plan_advantage"][0])
 
 
 def test_gem_without_gpd_distills_every_target(runs):
     for chunk in runs["gem_no_gpd"]["chunks"][1:]:
         assert chunk["gate/bc_rate"] == [1.0] and chunk["gate/reg_rate"] == [1.0]
+        assert not any(key.endswith(("_plan_rank", "_plan_advantage", "_sample_spread")) for key in chunk)
 
 
 @pytest.mark.parametrize("algo,roles,q_roles", [
