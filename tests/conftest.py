@@ -44,10 +44,12 @@ def gem_term():
     return tiny_agent("algo=gem", "model.termination=true")
 
 
-# The files that take longest on a cold cache start first, so that the two workers
-# (pyproject.toml's addopts) do not end on one long file. Their longest fixtures, cold, on the
-# 2-core CPU (2026-12-18): HumanoidBench physics 19 minutes, test_train's two training runs 17,
-# the variants 13, checkpoints 6, sweeps 5, recordings 4.
+# The files that take longest on a cold cache start first, so that the two workers do not end
+# on one long file (pyproject.toml's addopts keep this order: `--no-loadscope-reorder`, else
+# xdist starts the files with the most tests first). Their longest fixtures in a cold full
+# suite on the 2-core CPU (2026-12-22, both workers busy): test_train's two training runs 39
+# minutes, the variants 27, checkpoints 12, sweeps 10, recordings 4; HumanoidBench physics
+# took 32 before it compiled 6 of its 28 tasks (7 alone, cold, since).
 _LONGEST_FIRST = ("test_train.py", "test_checkpoints.py", "test_humanoidbench_physics.py", "test_variants.py",
                   "test_sweeps.py", "test_recordings.py", "test_envs.py")
 

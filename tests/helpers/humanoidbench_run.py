@@ -3,7 +3,8 @@
 Run as a subprocess by tests/test_humanoidbench_physics.py, so that two processes compile
 at once (the XLA flags are that test's choice):
 
-    python tests/helpers/humanoidbench_run.py smoke h1hand-walk h1-pole ...
+    python tests/helpers/humanoidbench_run.py smoke h1hand-walk h1-pole ...   (compiled and run)
+    python tests/helpers/humanoidbench_run.py trace h1hand-run ...            (traced only)
     python tests/helpers/humanoidbench_run.py rollout h1hand-walk
 """
 
@@ -29,12 +30,13 @@ from envs.wrappers import VmapWrapper  # noqa: E402
 NUM_ENVS, STEPS = 2, 2
 
 
-def smoke(name: str) -> dict:
-    """Reset and a few random steps of NUM_ENVS copies, in one jitted function."""
+def smoke(name: str, compile: bool = True) -> dict:
+    """Reset and a few random steps of NUM_ENVS copies, in one jitted function; with
+    ``compile=False`` the function is only traced (``jax.eval_shape``): shapes and metric
+    names without XLA's compile, which costs 20-50 s per task on a 2-core CPU."""
     env = envs.make(name)
     batched = VmapWrapper(env, NUM_ENVS)
 
-    @jax.jit
     def run(key):
         key_reset, key_act = jax.random.split(key)
         state = batched.reset(key_reset)
@@ -48,9 +50,13 @@ def smoke(name: str) -> dict:
         state, (obs, reward, metrics) = jax.lax.scan(body, state, jax.random.split(key_act, STEPS))
         return first, obs, reward, metrics, state.data.qpos, state.data.qvel
 
-    first, obs, reward, metrics, qpos, qvel = jax.device_get(run(jax.random.PRNGKey(0)))
+    if not compile:
+        first, obs, reward, metrics, _, _ = jax.eval_shape(run, jax.random.PRNGKey(0))
+        return {"task": name, "compiled": False, "action_size": env.action_size, "reset_obs_shape": list(first.shape),
+                "obs_shape": list(obs.shape), "reward_shape": list(reward.shape), "metrics": sorted(metrics)}
+    first, obs, reward, metrics, qpos, qvel = jax.device_get(jax.jit(run)(jax.random.PRNGKey(0)))
     finite = all(np.isfinite(x).all() for x in (first, obs, reward, qpos, qvel, *metrics.values()))
-    return {"task": name, "action_size": env.action_size, "reset_obs_shape": list(first.shape),
+    return {"task": name, "compiled": True, "action_size": env.action_size, "reset_obs_shape": list(first.shape),
             "obs_shape": list(obs.shape), "reward_shape": list(reward.shape), "finite": bool(finite),
             "metrics": sorted(metrics), "rewards": np.asarray(reward).tolist()}
 
@@ -127,5 +133,5 @@ if __name__ == "__main__":
     mode, names = sys.argv[1], sys.argv[2:]
     for name in names:
         start = time.perf_counter()
-        result = smoke(name) if mode == "smoke" else rollout(name)
+        result = {"smoke": smoke, "trace": lambda n: smoke(n, compile=False), "rollout": rollout}[mode](name)
         print(json.dumps({**result, "seconds": round(time.perf_counter() - start, 1)}), flush=True)
