@@ -1,13 +1,15 @@
 """Every algorithm variant trains briefly on CPU; structure of the ablations (GEM-MPC issue).
 
-Each of the eight configs trains ``preset=cpu`` on cartpole-swingup for 400 steps (200 of
-them with updates) in a subprocess (tests/helpers/variant_run.py), two at a time. XLA's
-default CPU optimization: at its lowest level, whose code runs slowly, gem's run took 143 s
-instead of 112 on an empty cache and 99 s instead of 47 on a full one (2-core CPU, 2026-12-18).
+Each of the eight configs trains ``preset=tiny`` on cartpole-swingup for 400 steps (200 of
+them with updates) in a subprocess (tests/helpers/variant_run.py), two at a time, at XLA's
+lowest CPU optimization level: compiling the eight programs is most of the cost, and the tiny
+model runs fast enough at that level. Cold, alone on the 2-core CPU (2026-12-22): 6.3 min,
+against 11.3 at the default level and 13 with ``preset=cpu`` (2026-12-18).
 """
 
 import json
 import math
+import os
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -23,10 +25,12 @@ pytestmark = pytest.mark.slow
 
 VARIANTS = ["gem", "gem_no_gpd", "gem_only_pi_s", "gem_only_pi_bc", "pompc", "pompc_lr", "bmpc", "tdmpc2"]
 HELPER = Path(__file__).parent / "helpers" / "variant_run.py"
+FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
 
 def _run(algo: str) -> dict:
-    done = subprocess.run([sys.executable, str(HELPER), algo], capture_output=True, text=True, timeout=1200)
+    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE).strip()}
+    done = subprocess.run([sys.executable, str(HELPER), algo], capture_output=True, text=True, timeout=1200, env=env)
     assert done.returncode == 0, f"{algo} failed:\n{done.stderr[-3000:]}"
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -59,7 +63,7 @@ def test_gem_plans_with_two_branches_and_logs_what_each_found(runs):
     run = runs["gem"]
     assert run["plan_mean_shape"][2] == 2  # [seeds, envs, branches, H, A]
     assert run["policy_roles"] == ["s", "reg", "bc"] and run["q_roles"] == ["s", "bc"]
-    assert run["q_heads"] == 2 * config.load(["preset=cpu"]).model.num_q  # Q_s and Q_bc stacked
+    assert run["q_heads"] == 2 * config.load(["preset=tiny"]).model.num_q  # Q_s and Q_bc stacked
     last = run["chunks"][-1]
     assert 0.0 <= last["plan/selected_bc_frac"][0] <= 1.0
     for key in ("plan/value_s", "plan/value_bc", "gate/bc_rate", "gate/reg_rate", "kl/pi_s_reg", "kl/reg_plan",

@@ -21,7 +21,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 from gem_mjx import config, train  # noqa: E402
 
-ARGS = ["preset=cpu", "task=cartpole-swingup", "seed_steps=200", "steps=400", "log_every=200", "capacity=4000",
+ARGS = ["preset=tiny", "task=cartpole-swingup", "seed_steps=200", "steps=400", "log_every=200", "capacity=4000",
         "progress=false"]
 
 
