@@ -4,8 +4,8 @@ Rewards are evaluated eagerly (no jit) on states built with MuJoCo's C engine: a
 set, ``mj_forward`` computes kinematics, contacts and actuator forces, and the MJX data the
 task reads is ``mjx.put_data`` of it. The reference side reads the same MuJoCo data
 (``subtree_linvel`` for the centre-of-mass velocity, site positions, ``actuator_force``) and
-applies HumanoidBench's reward formulas (its task code) in float64 numpy. Compiled physics of all
-28 tasks is checked in tests/test_humanoidbench_physics.py.
+applies HumanoidBench's reward formulas (its task code) in float64 numpy. The tasks under jit
+and vmap (six compiled and run, all 28 traced) are checked in tests/test_humanoidbench_physics.py.
 """
 
 from __future__ import annotations
