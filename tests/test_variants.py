@@ -9,7 +9,6 @@ against 11.3 at the default level and 13 with ``preset=cpu`` (2026-12-18).
 
 import json
 import math
-import os
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import fast_compile_env
 
 from gem_mjx import config
 
@@ -25,12 +25,11 @@ pytestmark = pytest.mark.slow
 
 VARIANTS = ["gem", "gem_no_gpd", "gem_only_pi_s", "gem_only_pi_bc", "pompc", "pompc_lr", "bmpc", "tdmpc2"]
 HELPER = Path(__file__).parent / "helpers" / "variant_run.py"
-FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
 
 def _run(algo: str) -> dict:
-    env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE).strip()}
-    done = subprocess.run([sys.executable, str(HELPER), algo], capture_output=True, text=True, timeout=1200, env=env)
+    done = subprocess.run([sys.executable, str(HELPER), algo], capture_output=True, text=True, timeout=1200,
+                          env=fast_compile_env())
     assert done.returncode == 0, f"{algo} failed:\n{done.stderr[-3000:]}"
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -71,7 +70,7 @@ def test_gem_plans_with_two_branches_and_logs_what_each_found(runs):
         assert key in last, key
     # The gates really gate: at this stage of learning, some stored plans pass and some fail.
     assert 0.0 < last["gate/bc_rate"][0] < 1.0 and 0.0 < last["gate/reg_rate"][0] < 1.0
-    # Their statistics are those of 16 samples' Q values: a rank in [0, 1], a spread >= 0.
+    # Their statistics are those of the sampled actions' Q values: a rank in [0, 1], a spread >= 0.
     for role in ("bc", "reg"):
         assert 0.0 <= last[f"gate/{role}_plan_rank"][0] <= 1.0 and last[f"gate/{role}_sample_spread"][0] >= 0.0
         assert np.isfinite(last[f"gate/{role}_plan_advantage"][0])

@@ -133,5 +133,5 @@ if __name__ == "__main__":
     mode, names = sys.argv[1], sys.argv[2:]
     for name in names:
         start = time.perf_counter()
-        result = {"smoke": smoke, "trace": lambda n: smoke(n, compile=False), "rollout": rollout}[mode](name)
+        result = rollout(name) if mode == "rollout" else smoke(name, compile=mode == "smoke")
         print(json.dumps({**result, "seconds": round(time.perf_counter() - start, 1)}), flush=True)
