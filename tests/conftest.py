@@ -2,13 +2,20 @@
 
 Compile time dominates this suite on a 2-core CPU, so every compiled artifact goes to a
 persistent cache that survives between runs (``GEM_MJX_JAX_CACHE`` or
-``~/.cache/gem-mjx/jax``), and fixtures that compile are session-scoped.
+``~/.cache/gem-mjx/jax``), fixtures that compile are session-scoped, and XLA compiles at
+its lowest optimization level (``helpers.FAST_COMPILE``, about half the compile time of the
+default level; subprocesses inherit it, so their programs and this process's share cache
+entries). The one job whose cost is running its code, the learning check, trains in a
+subprocess at the default level (``helpers.optimized_env``).
 """
 
 import os
 from pathlib import Path
 
+from helpers import with_fast_compile
+
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ["XLA_FLAGS"] = with_fast_compile(os.environ.get("XLA_FLAGS", ""))  # read when jax starts its backend
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

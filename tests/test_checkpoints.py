@@ -29,8 +29,8 @@ ARGS = ["algo=tdmpc2", "preset=tiny", "task=cartpole-balance", "num_envs=2", "se
 
 
 def _train(*args, wait=True, **kwargs):
-    # XLA's default optimization level, as in this process: the in-process runs below then load
-    # the programs the first subprocess compiled (XLA flags are part of the cache key).
+    # The suite's XLA flags (conftest.py), as in this process: the in-process runs below then
+    # load the programs the first subprocess compiled (XLA flags are part of the cache key).
     env = {**os.environ, "PYTHONUNBUFFERED": "1",
            # the suite's persistent compilation cache: every run after the first loads its programs
            "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir or "",

@@ -375,11 +375,6 @@ def test_maze_follow_term_reaches_zero_at_its_margin():
     assert terms["move"] == pytest.approx((5 * follow + 1) / 6, abs=1e-5)
 
 
-# XLA's lowest CPU optimization level, for programs run a few times (as in
-# tests/test_humanoidbench_physics.py): the same numbers on both sides, a shorter compile.
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
-
-
 @pytest.mark.slow
 def test_the_training_auto_reset_leaves_out_the_kinematics_and_changes_no_number():
     """Every training step draws a fresh episode; with positions alone (no kinematics) it is a
@@ -398,9 +393,8 @@ def test_the_training_auto_reset_leaves_out_the_kinematics_and_changes_no_number
 
     def trajectory(env):
         batched = envs.wrap_for_training(env, 2)
-        state = jax.jit(batched.reset).lower(key).compile(FAST_COMPILE)(key)
-        action = jnp.zeros((2, env.action_size))
-        step = jax.jit(batched.step).lower(state, action).compile(FAST_COMPILE)
+        state = jax.jit(batched.reset)(key)
+        step = jax.jit(batched.step)
         out = []
         for i in range(2):
             action = jax.random.uniform(jax.random.PRNGKey(10 + i), (2, env.action_size), minval=-1, maxval=1)

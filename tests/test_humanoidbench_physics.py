@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import fast_compile_env
+from helpers import optimized_env
 
 import envs
 
@@ -30,14 +30,14 @@ OBS = {"h1hand": 151, "h1": 51}
 EXTRA_OBS = {"reach": 6, "sit_hard": 13, "balance_simple": 13, "balance_hard": 26}
 
 
-# FAST_COMPILE (tests/helpers) for the tasks' 2-step smoke runs and traces: h1hand-maze
+# The suite's FAST_COMPILE (tests/helpers) for the tasks' 2-step smoke runs and traces: h1hand-maze
 # compiles in 55 s instead of 73 (2-core CPU, 2026-12-18). The 1000-step rollouts keep the
 # default level, at which they run fast enough to make up for the longer compile: 65 s instead
 # of 131 on an empty cache, 38 instead of 114 on a full one.
 
 
 def _run(args: list[str]) -> list[dict]:
-    env = os.environ if args[0] == "rollout" else fast_compile_env()
+    env = optimized_env() if args[0] == "rollout" else os.environ
     done = subprocess.run([sys.executable, str(HELPER), *args], capture_output=True, text=True, env=env, timeout=1800)
     assert done.returncode == 0, f"{args[:2]} failed:\n{done.stderr[-3000:]}"
     return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]

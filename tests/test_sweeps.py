@@ -28,7 +28,7 @@ SWEEP = ["seeds=4", "seed=5"]
 
 
 def _run(out: Path, runs: list[dict], devices: int) -> dict:
-    flags = os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    flags = os.environ.get("XLA_FLAGS", "")  # the suite's FAST_COMPILE (conftest.py), and the devices
     if devices > 1:
         flags += f" --xla_force_host_platform_device_count={devices}"
     env = {**os.environ, "XLA_FLAGS": flags.strip()}

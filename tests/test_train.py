@@ -1,9 +1,12 @@
 """The train loop (train.py, schedule.py, host/loop.py) end to end on CPU: learning, tracing,
 seeds, run dir, Ctrl-C, the seed phase's length.
 
-One tiny TD-MPC2 job on cartpole-balance (3 seeds vmapped, 2000 steps: the seed phase with
-its pretraining updates, then one chunk of regular updates) is trained once per session and
-inspected by several tests; a GEM-MPC job (2 seeds, 8000 steps) checks learning.
+One tiny TD-MPC2 job on cartpole-balance (``preset=tiny``, 3 seeds vmapped, 2000 steps: the
+seed phase with its pretraining updates, then one chunk of regular updates) is trained once
+per session and inspected by several tests; a GEM-MPC job (``preset=cpu``, 2 seeds, 8000
+steps) checks learning. That job's cost is running its code, not compiling it, so it trains
+in a subprocess at XLA's default optimization level (the suite compiles at -O0, whose code
+runs it several times slower).
 
 Learning is checked on the mean over seeds against a bar set from 8-seed runs of that very
 job (2-core CPU, 2026-12-15, and with the gates' shared-latent Q 2026-12-20, `gem-mjx train
@@ -19,12 +22,15 @@ its update is guarded by the first log point below instead.
 import json
 import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import optimized_env
 
 import envs
 from gem_mjx import config, schedule
@@ -35,7 +41,7 @@ from gem_mjx.host import resources
 SLOW = pytest.mark.slow
 
 TRAIN_ARGS = [
-    "algo=tdmpc2", "preset=cpu", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=2000",
+    "algo=tdmpc2", "preset=tiny", "task=cartpole-balance", "seeds=3", "num_envs=4", "steps=2000",
     "seed_steps=1000", "log_every=1000", "eval_every=2000", "eval_episodes=8", "capacity=20000",
     "progress=false",
 ]
@@ -86,8 +92,8 @@ def random_policy_returns(episodes=32):
     return np.asarray(rollout(jax.random.PRNGKey(2)))
 
 
-def _final_returns(result, seeds):
-    final = [r["eval/return"] for r in _records(result) if r["step"] == result.steps]
+def _final_returns(records, steps, seeds):
+    final = [r["eval/return"] for r in records if r["step"] == steps]
     assert len(final) == seeds and all(v is not None for v in final)
     return final
 
@@ -103,8 +109,13 @@ def _assert_learned(final, bar, spread):
 
 @pytest.fixture(scope="session")
 def trained_gem(tmp_path_factory):
-    cfg = config.load(GEM_ARGS + [f"run_dir={tmp_path_factory.mktemp('runs') / 'balance_gem'}"])
-    return run.train(cfg, echo=lambda *_: None)
+    """The metrics records of the GEM-MPC job, trained by `gem-mjx train` at XLA's default level."""
+    run_dir = tmp_path_factory.mktemp("runs") / "balance_gem"
+    env = {**optimized_env(), "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir or ""}
+    done = subprocess.run([sys.executable, "-m", "gem_mjx.cli", "train", *GEM_ARGS, f"run_dir={run_dir}"],
+                          capture_output=True, text=True, env=env, timeout=3600)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
 @SLOW
@@ -115,14 +126,14 @@ def test_tiny_gem_learns_cartpole_balance(trained_gem):
     # (mean 656, std 75; docs/results/runs/cartpole-balance-gem-cpu-tiny-shared-latent-q-8-seeds),
     # without it 623 (std 55): the 2-seed mean has a standard error of 53, and the bar of 470
     # is 3.5 of them below 656 and 9 of a random policy's standard errors above 327.
-    _assert_learned(_final_returns(trained_gem, GEM_SEEDS), bar=470.0, spread=55)
+    _assert_learned(_final_returns(trained_gem, 8000, GEM_SEEDS), bar=470.0, spread=55)
 
 
 @SLOW
 def test_gem_distills_only_real_plans(trained_gem):
     # The pretraining updates at the end of the seed phase see only random actions: no plan
     # to distill, so no gate rate; once the planner acts, both gates pass some targets.
-    by_step = {r["step"]: r for r in _records(trained_gem) if r["seed"] == 0}
+    by_step = {r["step"]: r for r in trained_gem if r["seed"] == 0}
     assert by_step[1000]["train/updates"] == 1000
     assert by_step[1000]["gate/bc_rate"] is None and by_step[1000]["gate/reg_rate"] is None
     assert by_step[1000]["loss/pi_bc"] == 0.0 and by_step[1000]["loss/pi_reg"] == 0.0
@@ -152,10 +163,12 @@ def test_run_dir_holds_resolved_config_and_metrics(trained):
 
 
 # Relative tolerance of the recorded first log point. These are means over the seed phase's
-# 1000 random steps and the 1000 pretraining updates. Compiled for other instruction sets, as
-# on another x86-64 CPU (XLA_FLAGS=--xla_cpu_max_isa=AVX2 and =SSE4_2), the same run moved
-# them by at most 2.8% (the data file's "tolerance_check"); the policy's spread moved more and
-# is left out of the file. Re-record with tests/helpers/record_tdmpc2_reference.py.
+# 1000 random steps and the 1000 pretraining updates. Compiled for other instruction sets
+# (XLA_FLAGS=--xla_cpu_max_isa=AVX2 and =SSE4_2) at the suite's -O0, the same run gave the same
+# numbers (the data file's "tolerance_check"); at the default level, with preset=cpu, they moved
+# by up to 2.8% (2026-12-18). The tolerance leaves room for other CPUs' matmul kernels; the
+# policy's spread moves more and is left out of the file. Re-record with
+# tests/helpers/record_tdmpc2_reference.py.
 REFERENCE_RTOL = 0.1
 
 

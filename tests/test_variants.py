@@ -2,8 +2,8 @@
 
 Each of the eight configs trains ``preset=tiny`` on cartpole-swingup for 400 steps (200 of
 them with updates) in a subprocess (tests/helpers/variant_run.py), two at a time, at XLA's
-lowest CPU optimization level: compiling the eight programs is most of the cost, and the tiny
-model runs fast enough at that level. Cold, alone on the 2-core CPU (2026-12-22): 6.3 min,
+lowest CPU optimization level (the suite's, conftest.py): compiling the eight programs is most
+of the cost, and the tiny model runs fast enough at that level. Cold, alone on the 2-core CPU (2026-12-22): 6.3 min,
 against 11.3 at the default level and 13 with ``preset=cpu`` (2026-12-18).
 """
 
@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import fast_compile_env
 
 from gem_mjx import config
 
@@ -28,8 +27,7 @@ HELPER = Path(__file__).parent / "helpers" / "variant_run.py"
 
 
 def _run(algo: str) -> dict:
-    done = subprocess.run([sys.executable, str(HELPER), algo], capture_output=True, text=True, timeout=1200,
-                          env=fast_compile_env())
+    done = subprocess.run([sys.executable, str(HELPER), algo], capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, f"{algo} failed:\n{done.stderr[-3000:]}"
     return json.loads(done.stdout.strip().splitlines()[-1])
 

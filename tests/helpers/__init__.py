@@ -2,11 +2,20 @@
 
 import os
 
-# XLA's lowest CPU optimization level and LLVM without its expensive passes: for subprocesses
-# whose cost is compiling (tiny models, short runs), not running the compiled code.
+# XLA's lowest CPU optimization level and LLVM without its expensive passes. The suite's cost
+# is compiling (tiny models, short runs), not running the compiled code, so conftest.py sets
+# these for the test processes and, through the environment, for every subprocess they start.
 FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
 
-def fast_compile_env() -> dict:
-    """This process's environment with :data:`FAST_COMPILE` added to ``XLA_FLAGS``."""
-    return {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE).strip()}
+def with_fast_compile(flags: str) -> str:
+    """``flags`` (an ``XLA_FLAGS`` value) with :data:`FAST_COMPILE` added once."""
+    return flags if FAST_COMPILE in flags else f"{flags} {FAST_COMPILE}".strip()
+
+
+def optimized_env() -> dict:
+    """This process's environment without :data:`FAST_COMPILE`: for the few subprocesses whose
+    cost is running the compiled code (the learning check, physics rollouts), which code
+    compiled at -O0 runs several times slower."""
+    flags = os.environ.get("XLA_FLAGS", "").replace(FAST_COMPILE, "").strip()
+    return {**os.environ, "XLA_FLAGS": flags}

@@ -9,14 +9,20 @@ far another instruction set moves the numbers).
 """
 
 import json
+import os
 import sys
 import tempfile
 from pathlib import Path
 
-from gem_mjx import config
-from gem_mjx.host import loop
-from gem_mjx.host import run_dir as run_dir_lib
-from tests.test_train import TRAIN_ARGS
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: its helpers, as under pytest
+from helpers import with_fast_compile  # noqa: E402
+
+os.environ["XLA_FLAGS"] = with_fast_compile(os.environ.get("XLA_FLAGS", ""))  # the suite's flags (conftest.py)
+
+from gem_mjx import config  # noqa: E402
+from gem_mjx.host import loop  # noqa: E402
+from gem_mjx.host import run_dir as run_dir_lib  # noqa: E402
+from tests.test_train import TRAIN_ARGS  # noqa: E402
 
 LEFT_OUT = ("pi/entropy", "pi/scaled_entropy", "pi/log_std")
 # Logged only because this short run ends at its first log point (the 2000-step job's first
