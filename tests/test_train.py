@@ -3,7 +3,7 @@ seeds, run dir, Ctrl-C, the seed phase's length.
 
 One tiny TD-MPC2 job on cartpole-balance (``preset=tiny``, 3 seeds vmapped, 2000 steps: the
 seed phase with its pretraining updates, then one chunk of regular updates) is trained once
-per session and inspected by several tests; a GEM-MPC job (``preset=cpu``, 2 seeds, 8000
+per session and inspected by several tests; a GEM-MPC job (``preset=cpu``, one seed, 8000
 steps) checks learning. That job's cost is running its code, not compiling it, so it trains
 in a subprocess at XLA's default optimization level (the suite compiles at -O0, whose code
 runs it several times slower).
@@ -12,7 +12,8 @@ Learning is checked on the mean over seeds against a bar set from 8-seed runs of
 job (2-core CPU, 2026-12-15, and with the gates' shared-latent Q 2026-12-20, `gem-mjx train
 ... seeds=8`, the settings below): a rerun on another machine is a rerun with other seeds
 (CPU numerics differ in the last bits, and training amplifies them), so the bar sits several
-standard errors of the 2-seed mean below the measured mean, and far above what a random policy scores. TD-MPC2's learning is not
+seed-to-seed standard deviations below the measured mean, and far above what a random policy
+scores. TD-MPC2's learning is not
 checked here: at the few thousand steps this suite can afford, its 8-seed mean (420, std 71
 at 4000 steps) is too close to a random policy's (327) for any bar to hold several standard
 errors on both sides;
@@ -47,11 +48,11 @@ TRAIN_ARGS = [
 ]
 SEEDS = 3
 GEM_ARGS = [
-    "algo=gem", "preset=cpu", "task=cartpole-balance", "seeds=2", "num_envs=4", "steps=8000",
+    "algo=gem", "preset=cpu", "task=cartpole-balance", "seeds=1", "num_envs=4", "steps=8000",
     "seed_steps=1000", "log_every=1000", "eval_every=8000", "eval_episodes=8", "capacity=20000",
     "progress=false",
 ]
-GEM_SEEDS = 2
+GEM_SEEDS = 1
 
 
 @pytest.fixture(scope="session")
@@ -124,9 +125,10 @@ def test_tiny_gem_learns_cartpole_balance(trained_gem):
     # 1000 a balanced pole earns. 8 seeds of this job at 8000 steps, with the gates'
     # shared-latent Q (the default since 2026-12-21): 641, 706, 780, 622, 534, 632, 623, 712
     # (mean 656, std 75; docs/results/runs/cartpole-balance-gem-cpu-tiny-shared-latent-q-8-seeds),
-    # without it 623 (std 55): the 2-seed mean has a standard error of 53, and the bar of 470
-    # is 3.5 of them below 656 and 9 of a random policy's standard errors above 327.
-    _assert_learned(_final_returns(trained_gem, 8000, GEM_SEEDS), bar=470.0, spread=55)
+    # without it 623 (std 55). One seed (half the CPU time of two, most of this suite's longest
+    # job): the bar of 430 is 3.0 seed-to-seed stds below 656 (under a normal spread, a false alarm
+    # about once in 800 runs) and 4.5 of a random policy's standard errors (8 episodes) above 327.
+    _assert_learned(_final_returns(trained_gem, 8000, GEM_SEEDS), bar=430.0, spread=75)
 
 
 @SLOW
