@@ -3,10 +3,11 @@
 Compile time dominates this suite on a 2-core CPU, so every compiled artifact goes to a
 persistent cache that survives between runs (``GEM_MJX_JAX_CACHE`` or
 ``~/.cache/gem-mjx/jax``), fixtures that compile are session-scoped, and XLA compiles at
-its lowest optimization level (``helpers.FAST_COMPILE``, about half the compile time of the
-default level; subprocesses inherit it, so their programs and this process's share cache
-entries). The one job whose cost is running its code, the learning check, trains in a
-subprocess at the default level (``helpers.optimized_env``).
+its lowest optimization level (``helpers.FAST_COMPILE``: the eight variants' programs took
+6.3 min cold instead of 11.3 at the default level, 2026-12-22); subprocesses inherit it, so
+their programs and this process's share cache entries. The jobs whose cost is running their
+code (the learning check, the physics rollouts) run in subprocesses at the default level
+(``helpers.optimized_env``).
 """
 
 import os

@@ -5,8 +5,9 @@ One tiny TD-MPC2 job on cartpole-balance (``preset=tiny``, 3 seeds vmapped, 2000
 seed phase with its pretraining updates, then one chunk of regular updates) is trained once
 per session and inspected by several tests; a GEM-MPC job (``preset=cpu``, one seed, 8000
 steps) checks learning. That job's cost is running its code, not compiling it, so it trains
-in a subprocess at XLA's default optimization level (the suite compiles at -O0, whose code
-runs it several times slower).
+in a subprocess at XLA's default optimization level: compiled at the suite's -O0, a compile
+and four 1000-step chunks of it did not finish in 20 min, against 17 at the default level
+(two such processes at once on the 2-core CPU, 2026-12-22).
 
 Learning is checked on the mean over seeds against a bar set from 8-seed runs of that very
 job (2-core CPU, 2026-12-15, and with the gates' shared-latent Q 2026-12-20, `gem-mjx train
