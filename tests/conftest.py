@@ -54,10 +54,10 @@ def gem_term():
 
 # The files that take longest on a cold cache start first, so that the two workers do not end
 # on one long file (pyproject.toml's addopts keep this order: `--no-loadscope-reorder`, else
-# xdist starts the files with the most tests first). Their longest fixtures in a cold full
-# suite on the 2-core CPU (2026-12-22, both workers busy): test_train's two training runs 39
-# minutes, the variants 27, checkpoints 12, sweeps 10, recordings 4; HumanoidBench physics
-# took 32 before it compiled 6 of its 28 tasks (7 alone, cold, since).
+# xdist starts the files with the most tests first). In a cold full suite on the 2-core CPU
+# (2026-12-22, both workers busy, the suite at -O0): test_train.py took 22 minutes (its
+# one-seed GEM-MPC learning check 16), test_checkpoints.py 27 (about 12 training
+# subprocesses; one alone, warm cache, took 82 s, most of it tracing its programs again).
 _LONGEST_FIRST = ("test_train.py", "test_checkpoints.py", "test_humanoidbench_physics.py", "test_variants.py",
                   "test_sweeps.py", "test_recordings.py", "test_envs.py")
 
