@@ -57,7 +57,8 @@ def gem_term():
 # xdist starts the files with the most tests first). In a cold full suite on the 2-core CPU
 # (2026-12-22, both workers busy, the suite at -O0): test_train.py took 22 minutes (its
 # one-seed GEM-MPC learning check 16), test_checkpoints.py 27 (about 12 training
-# subprocesses; one alone, warm cache, took 82 s, most of it tracing its programs again).
+# subprocesses; one alone on a warm cache took 82 s, 32 of them tracing and lowering the
+# training chunk again).
 _LONGEST_FIRST = ("test_train.py", "test_checkpoints.py", "test_humanoidbench_physics.py", "test_variants.py",
                   "test_sweeps.py", "test_recordings.py", "test_envs.py")
 
