@@ -15,7 +15,7 @@ def with_fast_compile(flags: str) -> str:
 
 def optimized_env() -> dict:
     """This process's environment without :data:`FAST_COMPILE`: for the few subprocesses whose
-    cost is running the compiled code (the learning check, physics rollouts), which code
-    compiled at -O0 runs several times slower."""
+    cost is running the compiled code (the learning check, physics rollouts), which runs
+    slower compiled at -O0 (tests/test_train.py's docstring has the measurement)."""
     flags = os.environ.get("XLA_FLAGS", "").replace(FAST_COMPILE, "").strip()
     return {**os.environ, "XLA_FLAGS": flags}
