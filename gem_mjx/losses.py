@@ -139,9 +139,14 @@ def world_model_loss(model: WorldModel, params, target_qs, batch: Batch, key, *,
     total = consistency_coef * consistency + reward_coef * reward_loss + value_coef * value_total
     if model.termination:
         # Predicted from the rollout's own latents z_1..z_H (not detached), as TD-MPC2 does.
-        term_loss = termination_loss(model.termination_logit(params, zs[1:]), batch.terminated, batch.mask)
+        term_logits = model.termination_logit(params, zs[1:])
+        term_loss = termination_loss(term_logits, batch.terminated, batch.mask)
         total = total + termination_coef * term_loss
         metrics["loss/termination"] = term_loss
+        # Calibration: the head's mean predicted probability beside the data's termination
+        # rate on the same transitions (the planner and the TD targets trust the head).
+        metrics["termination/predicted"] = masked_mean(jax.nn.sigmoid(term_logits), batch.mask)
+        metrics["termination/rate"] = masked_mean(batch.terminated.astype(jnp.float32), batch.mask)
     metrics["loss/world_model"] = total
     return total, (zs, metrics)
 

@@ -188,6 +188,19 @@ def test_q_at_the_replay_actions_is_the_mean_of_every_head_on_the_rollout_latent
         assert float(m[name]) == pytest.approx(want, rel=1e-5, abs=1e-6)
 
 
+def test_termination_head_is_logged_beside_the_datas_termination_rate(gem_term):
+    cfg, model, state = gem_term
+    batch = random_batch(cfg, np.random.default_rng(6), b=16)
+    _, (zs, m) = _world_model_loss(model, state.params, state, batch, jax.random.PRNGKey(6), cfg, 0.95)
+    mask = np.asarray(batch.mask, np.float64)
+    logits = np.asarray(model.termination_logit(state.params, zs[1:]), np.float64)
+    predicted = 1.0 / (1.0 + np.exp(-logits))
+    assert float(m["termination/predicted"]) == pytest.approx((predicted * mask).sum() / mask.sum(), rel=1e-5)
+    rate = (np.asarray(batch.terminated, np.float64) * mask).sum() / mask.sum()
+    assert float(m["termination/rate"]) == pytest.approx(rate, rel=1e-6)
+    assert 0.0 < rate < 1.0  # the random batch holds both kinds of transitions
+
+
 def test_termination_loss_is_the_masked_binary_cross_entropy():
     rng = np.random.default_rng(2)
     logits = rng.normal(scale=3, size=(3, 10))

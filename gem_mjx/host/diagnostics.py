@@ -20,7 +20,7 @@ METRICS = (
     "kl/pi_s_reg", "kl/reg_plan", "kl/bc_plan", "pi/log_std", "pi_reg/log_std", "pi_bc/log_std",
     "gate/bc_rate", "gate/reg_rate", "gate/bc_plan_rank", "gate/reg_plan_rank", "gate/bc_plan_advantage",
     "gate/reg_plan_advantage", "gate/bc_sample_spread", "gate/reg_sample_spread", "plan/selected_bc_frac",
-    "loss/termination", "grad_norm/world_model", "train/return",
+    "loss/termination", "termination/predicted", "termination/rate", "grad_norm/world_model", "train/return",
 )
 WINDOWS = 4
 
