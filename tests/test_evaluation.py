@@ -14,10 +14,12 @@ EPISODES = 2
 @pytest.mark.slow
 def test_returns_equal_the_unrolled_episodes_and_stop_once_all_have_fallen():
     # The loop's logic does not depend on the algorithm: TD-MPC2's single-branch planner is the
-    # cheapest to compile. An untrained agent falls well within 100 steps (2 s) of h1hand-stand.
+    # cheapest to compile, and h1 (19 actuators) compiles in about half the time of h1hand (61;
+    # 47 s against 81 for this test, cold, 2-core CPU, 2026-12-22). An untrained agent falls
+    # well within 100 steps (2 s) of h1-stand.
     length = 100
-    cfg = config.load(["preset=tiny", "algo=tdmpc2", "task=h1hand-stand"])
-    env = envs.make("h1hand-stand", episode_length=length)
+    cfg = config.load(["preset=tiny", "algo=tdmpc2", "task=h1-stand"])
+    env = envs.make("h1-stand", episode_length=length)
     model = agent.model_for(cfg, env.observation_size, env.action_size, env.can_terminate)
     state = agent.init_agent(jax.random.PRNGKey(0), model, cfg)
     key, discount = jax.random.PRNGKey(3), 0.99
