@@ -50,6 +50,23 @@ def test_equal_values_pass_and_better_planner_actions_pass():
         gating.gate(q, jnp.zeros(3), 0.0)
 
 
+def test_a_plan_that_ranks_like_a_sample_passes_one_in_n_plus_1_or_one_in_2_by_temperature():
+    # What the logged statistics read (gating.py's docstring, docs/results.md): a plan whose Q is
+    # drawn like the N samples' (plan rank 0.5) passes about 1/(N + 1) of the time at a
+    # temperature far below Q's spread (the gate is "within lam * log N of the best sample"),
+    # and about half the time far above it (the gate is "above the samples' mean").
+    rng = np.random.default_rng(4)
+    n, targets = 16, 40000
+    q = jnp.asarray(rng.normal(size=(n + 1, targets)), jnp.float32)  # spread 1; row 0 the plan
+    stats = gating.q_stats(q[1:], q[0])
+    assert float(jnp.mean(stats["plan_rank"])) == pytest.approx(0.5, abs=0.01)
+    assert float(jnp.mean(stats["sample_spread"])) == pytest.approx(1.0, abs=0.05)
+    cold = float(jnp.mean(gating.gate(q[1:], q[0], 0.01)))
+    assert 1 / (n + 1) - 0.005 < cold < 1 / (n + 1) + 0.015, cold
+    warm = float(jnp.mean(gating.gate(q[1:], q[0], 100.0)))
+    assert warm == pytest.approx(0.5, abs=0.015), warm
+
+
 def test_failing_targets_do_not_dilute_the_distillation_mean():
     # The masking the distillation losses use: per step, the mean over the targets that are
     # valid (inside the episode and a real plan) and passed; a step where none did adds 0.
