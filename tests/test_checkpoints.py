@@ -293,3 +293,39 @@ def test_interrupt_before_training_says_nothing_was_trained(tmp_path):
                    prepare_carry=interrupt)
     assert any(m.startswith("interrupted before training began") and str(run_dir) in m for m in messages), messages
     assert not (run_dir / "metrics.jsonl").exists() and (run_dir / "config.yaml").exists()
+
+
+def test_a_healthy_run_records_its_value_range_and_nothing_outside(runs):
+    from gem_mjx.host import value_range
+
+    summary = json.loads((runs["through"] / "summary.json").read_text())
+    allowed = value_range.for_config(config.load_file(runs["through"] / "config.yaml"))
+    assert summary["value_range"] == pytest.approx([allowed.low, allowed.high]) and allowed.high > 0
+    assert summary["out_of_range"] == []
+
+
+def test_values_outside_the_range_are_warned_once_listed_and_kept_across_a_resume(tmp_path, monkeypatch):
+    from gem_mjx.host import value_range
+
+    # A range the learned Qs must leave: rewards of at most 1e-5 per step.
+    tight = lambda reward_range, discount, soft: value_range.value_range((0.0, 1e-5), discount, soft)  # noqa: E731
+    monkeypatch.setattr(loop, "value_range", tight)
+    run_dir, messages = tmp_path / "run", []
+    result = loop.train(config.load(ARGS + ["steps=300", f"run_dir={run_dir}"]), echo=messages.append)
+    assert not result.stopped and result.steps == 300  # a warning, not a stop
+    warnings = [m for m in messages if m.startswith("warning: seed ")]
+    listed = json.loads((run_dir / "summary.json").read_text())["out_of_range"]
+    assert listed == result.out_of_range and len(warnings) == len(listed) > 0
+    assert {e["metric"] for e in listed} >= {"value/q", "value/td_target"} and {e["seed"] for e in listed} == {0, 1}
+    assert all(100 <= e["first_step"] <= 300 and e["worst_value"] >= e["first_value"] > 0 for e in listed)
+    assert "value estimates outside" in messages[-1]
+    # The checkpoint keeps the list: the resumed job warns only of new (seed, metric) pairs.
+    resumed_messages = []
+    cfg = run_dir_lib.resume_config(run_dir, ["steps=400"])
+    resumed = loop.train(cfg, echo=resumed_messages.append, resume=run_dir)
+    before = {(e["seed"], e["metric"]): e for e in listed}
+    after = {(e["seed"], e["metric"]): e for e in resumed.out_of_range}
+    assert after.keys() >= before.keys()
+    assert all(after[k]["first_step"] == before[k]["first_step"] for k in before)
+    new = [m for m in resumed_messages if m.startswith("warning: seed ")]
+    assert len(new) == len(after) - len(before)

@@ -264,3 +264,27 @@ def test_over_training_tables_give_each_labels_iqm_at_every_evaluation_step(tmp_
     # TD-MPC2's "stand" curve runs 10 -> 30 over 1k-3k; BMPC's 200 -> 400 over 2k-4k (none at 1k).
     assert rows["published TD-MPC2"] == ["10.0", "20.0", "30.0"]
     assert rows["published BMPC"] == ["", "200.0", "300.0"]
+
+
+def test_report_lists_value_estimates_outside_what_the_rewards_allow(tmp_path):
+    """h1hand-stand: rewards in [0, 1] per step, discount 0.995, so values in [0, 200]."""
+    def add(path, seed, step, **metrics):
+        with (path / "metrics.jsonl").open("a") as f:
+            f.write(json.dumps({"step": step, "seed": seed, "wall_s": 1.0, **metrics}) + "\n")
+
+    tdmpc2 = _write_run(tmp_path / "tdmpc2", "tdmpc2", "h1hand-stand", [10.0, 12.0])
+    add(tdmpc2, 1, 2000, **{"value/q": 204.5, "plan/value": 150.0})
+    add(tdmpc2, 1, 3000, **{"value/q": 230.25})
+    add(tdmpc2, 0, 3000, **{"value/q": 201.5})  # within the 1% slack
+    gem = _write_run(tmp_path / "gem", "gem", "h1hand-stand", [10.0, 12.0])
+    add(gem, 0, 1000, **{"value/q": -90.0, "value/q_data_bc": -7.5})  # soft Q_s may be negative, Q_bc not
+    report.report([tdmpc2, gem], out=tmp_path / "out", echo=lambda *_: None)
+    text = (tmp_path / "out" / "report.md").read_text()
+    section = text[text.index("## Value estimates and the rewards' range"):]
+    assert "tdmpc2 on h1hand-stand: [0, 200], what rewards in [0, 1] per step allow at discount 0.995" in section
+    rows = [line for line in section.splitlines() if line.startswith("| `")]
+    assert rows == [f"| `{tdmpc2}` | 1 | `value/q` | 2,000 | 204.5 | 230.2 |",
+                    f"| `{gem}` | 0 | `value/q_data_bc` | 1,000 | -7.5 | -7.5 |"]
+    clean = _write_run(tmp_path / "clean", "tdmpc2", "h1hand-stand", [10.0])
+    report.report([clean], out=tmp_path / "out2", echo=lambda *_: None)
+    assert "Every estimate of every seed stayed inside." in (tmp_path / "out2" / "report.md").read_text()

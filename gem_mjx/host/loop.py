@@ -1,7 +1,8 @@
 """The chunk loop of ``gem-mjx train``: :func:`train` runs a job, or continues one from a checkpoint.
 
 The host only touches chunk boundaries: after each compiled chunk it notes seeds that went
-non-finite, evaluates when due, appends the log point to ``metrics.jsonl`` (flushed, so an
+non-finite, evaluates when due, warns of value estimates outside what the rewards allow
+(:mod:`gem_mjx.host.value_range`), appends the log point to ``metrics.jsonl`` (flushed, so an
 interrupted run keeps everything it logged: :mod:`gem_mjx.host.run_dir`), records an
 evaluation episode with ``logging.record``, writes a checkpoint when due and updates the
 progress bar. The first SIGINT/SIGTERM finishes the chunk and checkpoints; a second SIGINT
@@ -27,6 +28,7 @@ from gem_mjx.config import Config, ConfigError
 from gem_mjx.host import checkpoint as checkpoint_lib
 from gem_mjx.host import run_dir as run_dir_lib
 from gem_mjx.host.resources import check_disk, check_memory_fits, estimate_memory, peak_memory
+from gem_mjx.host.value_range import ValueWatch, is_kl_regularized, value_range
 from gem_mjx.train import Trainer, make_env, make_train
 from gem_mjx.types import TrainCarry
 
@@ -41,6 +43,7 @@ class TrainResult:
     trainer: Trainer
     carry: TrainCarry
     frozen: dict  # seed index -> {"step", "cause"} of each seed that went non-finite
+    out_of_range: list  # value estimates outside what the rewards allow (value_range.Excursion dicts)
     failed: bool = False  # stopped because a checkpoint could not be written
 
 
@@ -151,6 +154,7 @@ class _Job:
         if note:
             echo(note)
         self.frozen: dict[int, dict] = {}  # seed index -> {"step", "cause"}
+        self.value_watch = ValueWatch(value_range(trainer.env.reward_range, trainer.discount, is_kl_regularized(cfg)))
         self.step, self.evaluations, self.next_eval, self.wall_before = 0, 0, cfg.train.eval_every, 0.0
         self.carry: TrainCarry | None = None
         self.last_checkpoint: int | None = None
@@ -175,6 +179,7 @@ class _Job:
         self.step, self.evaluations, self.next_eval = host["step"], host["evaluations"], host["next_eval"]
         self.wall_before = host["wall_s"]
         self.frozen = {int(k): v for k, v in host["frozen"].items()}
+        self.value_watch = ValueWatch(self.value_watch.allowed, host.get("out_of_range", ()))  # older checkpoints: none
         run_dir_lib.keep_metrics_until(run_dir, self.step)
         config_lib.save(cfg, run_dir / "config.yaml")  # with the safe changes (steps, ...)
         self.echo(f"resuming from step {self.step} (checkpoint {self.checkpoints.root / str(self.step)})"
@@ -259,8 +264,10 @@ class _Job:
             while self.next_eval <= self.step:
                 self.next_eval += cfg.train.eval_every
         wall = self.wall()
-        self.metrics.append(run_dir_lib.seed_records(cfg, self.step, wall, summary, self.eval_returns, self.frozen,
-                                                     extra))
+        records = run_dir_lib.seed_records(cfg, self.step, wall, summary, self.eval_returns, self.frozen, extra)
+        self.metrics.append(records)
+        for excursion in self.value_watch.update(records):
+            self.echo(self.value_watch.warning(excursion))
         if self.eval_returns is not None and cfg.logging.record:
             self.record_evaluation()
         return wall
@@ -298,7 +305,7 @@ class _Job:
             return True
         try:
             host = {"step": self.step, "evaluations": self.evaluations, "next_eval": self.next_eval,
-                    "wall_s": self.wall(), "frozen": self.frozen}
+                    "wall_s": self.wall(), "frozen": self.frozen, "out_of_range": self.value_watch.as_list()}
             self.checkpoints.save(self.step, self.carry, host)
             self.last_checkpoint = self.step
         except checkpoint_lib.CheckpointError as err:
@@ -323,15 +330,20 @@ class _Job:
         self.metrics.close()
         seconds = time.perf_counter() - self.start_time
         final = None if self.eval_returns is None else [run_dir_lib.json_float(x) for x in self.eval_returns]
-        run_dir_lib.write_summary(self.run_dir, cfg, self.step, seconds, self.stopped, final, self.frozen)
+        out_of_range = self.value_watch.as_list()
+        run_dir_lib.write_summary(self.run_dir, cfg, self.step, seconds, self.stopped, final, self.frozen,
+                                  self.value_watch.allowed, out_of_range)
         if self.stopped and not self.failed:
             echo(f"stopped after {self.step} steps, checkpoint written; resume with: gem-mjx train resume={self.run_dir}")
         echo(f"done: {self.step} steps per seed in {seconds:.0f} s; last eval return "
              + ("-" if self.last_eval is None else f"{self.last_eval:.1f}")
-             + ("" if not self.frozen else f"; frozen seeds: {sorted(cfg.train.seed + s for s in self.frozen)}"))
+             + ("" if not self.frozen else f"; frozen seeds: {sorted(cfg.train.seed + s for s in self.frozen)}")
+             + ("" if not out_of_range else
+                f"; value estimates outside {self.value_watch.allowed.describe()}:"
+                f" seeds {sorted({e['seed'] for e in out_of_range})} (summary.json)"))
         return TrainResult(run_dir=self.run_dir, steps=self.step, seconds=seconds, eval_return=self.last_eval,
                            stopped=self.stopped, trainer=self.trainer, carry=self.carry, frozen=self.frozen,
-                           failed=self.failed)
+                           out_of_range=out_of_range, failed=self.failed)
 
 
 class _StopFlag:

@@ -36,7 +36,7 @@ import yaml
 from scipy import stats
 
 from gem_mjx.config import ConfigError
-from gem_mjx.host import diagnostics
+from gem_mjx.host import diagnostics, value_range
 from gem_mjx.host.run_dir import read_metrics
 
 CONFIDENCE = 0.95
@@ -364,6 +364,7 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     if gates is not None:
         text += ["## Gate pass rates", "", f"![gate rates]({gates.name})", ""]
     text += diagnostics.section(runs)
+    text += value_range.section(runs)
     (out / "report.md").write_text("\n".join(text))
     echo(markdown_table(per_task, methods))
     if aggregate:

@@ -165,13 +165,17 @@ def keep_metrics_until(run_dir: Path, step: int) -> None:
     tmp.replace(path)
 
 
-def write_summary(run_dir: Path, cfg: Config, step: int, seconds: float, stopped: bool, final, frozen) -> None:
-    """``summary.json``: per seed its last evaluation return and whether (and why) it froze."""
+def write_summary(run_dir: Path, cfg: Config, step: int, seconds: float, stopped: bool, final, frozen,
+                  allowed, out_of_range: list[dict]) -> None:
+    """``summary.json``: per seed its last evaluation return and whether (and why) it froze; the
+    value range the rewards allow (``allowed``, a :class:`~gem_mjx.host.value_range.ValueRange`)
+    and the logged value estimates that left it (``out_of_range``)."""
     seeds = [{"seed": cfg.train.seed + i, "final_eval_return": None if final is None else final[i],
               "frozen": i in frozen, **({"frozen_step": frozen[i]["step"], "frozen_cause": frozen[i]["cause"]}
                                         if i in frozen else {})} for i in range(cfg.train.seeds)]
     summary = {"algo": cfg.train.algo, "task": cfg.env.task, "steps": step, "seconds": round(seconds, 1),
-               "stopped": stopped, "seeds": seeds}
+               "stopped": stopped, "seeds": seeds, "value_range": [json_float(allowed.low), json_float(allowed.high)],
+               "out_of_range": out_of_range}
     tmp = run_dir / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1) + "\n")
     tmp.replace(run_dir / "summary.json")
