@@ -6,6 +6,7 @@ pure, jitted functions; this subpackage owns everything that runs on the host ar
     run_dir      the run-dir format: config.yaml, metrics.jsonl (its one writer and reader),
                  summary.json, resume configs
     resources    memory and disk estimates and checks before a job, peak memory after
+    value_range  the range the rewards allow a value estimate; the logged ones that left it
     checkpoint   Orbax checkpoints of the train carry, for exact resume
     loop         the chunk loop of ``gem-mjx train``: evaluation, logging, checkpoints,
                  progress, Ctrl-C
