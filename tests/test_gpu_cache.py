@@ -1,0 +1,76 @@
+"""benchmarks/gpu.sh cache-save / cache-restore: the compilation cache packed into pieces and
+unpacked byte for byte where it came from (once), a restore elsewhere warned of, and a JAX
+program compiled before the packing loaded from the restored cache in a fresh process."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _gpu_sh(*args, **env):
+    return subprocess.run(["bash", "benchmarks/gpu.sh", *args], cwd=ROOT, capture_output=True, text=True,
+                          env={**os.environ, **env}, timeout=120)
+
+
+def test_the_cache_round_trips_in_pieces_and_is_restored_once(tmp_path):
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    (cache / "sub").mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    files = {"jit_chunk-abc-cache": rng.bytes(16_000_000), "jit_init-def-cache": rng.bytes(1000),
+             "sub/x-atime": b"1"}
+    for name, data in files.items():
+        (cache / name).write_bytes(data)
+    saved = _gpu_sh("cache-save", OUT=str(out), GEM_MJX_JAX_CACHE=str(cache))
+    assert saved.returncode == 0, saved.stderr
+    pieces = sorted(out.glob("jax_cache.tgz.part-*"))
+    assert [p.name for p in pieces] == ["jax_cache.tgz.part-00", "jax_cache.tgz.part-01"]
+    assert all(p.stat().st_size <= 15_000_000 for p in pieces)
+    for target, warned in ((cache, False), (tmp_path / "elsewhere", True)):
+        if target == cache:
+            subprocess.run(["rm", "-rf", str(cache)], check=True)
+        restored = _gpu_sh("cache-restore", OUT=str(tmp_path / "o"), JAX_CACHE_IN=str(out), GEM_MJX_JAX_CACHE=str(target))
+        assert restored.returncode == 0, restored.stderr
+        assert f"restored 3 compilation cache files from {out} into {target}" in restored.stdout
+        assert all((target / name).read_bytes() == data for name, data in files.items())
+        assert ("their programs will compile again here" in restored.stderr) == warned, restored.stderr
+        assert (f"GEM_MJX_JAX_CACHE={cache}" in restored.stderr) == warned
+        again = _gpu_sh("cache-restore", OUT=str(tmp_path / "o"), JAX_CACHE_IN=str(out), GEM_MJX_JAX_CACHE=str(target))
+        assert again.returncode == 0 and again.stdout == ""  # once per cache
+    missing = _gpu_sh("cache-save", OUT=str(out), GEM_MJX_JAX_CACHE=str(tmp_path / "none"))
+    assert missing.returncode == 2 and f"no compilation cache at {tmp_path / 'none'}" in missing.stderr
+
+
+COMPILE = """
+import logging, sys, jax, jax.numpy as jnp
+logging.basicConfig(level=logging.DEBUG, stream=sys.stdout)
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+def product(x):
+    return jnp.sin(x) @ jnp.cos(x).T
+print(float(jax.jit(product)(jnp.ones((64, 64))).sum()))
+"""
+
+
+def _compile(cache: Path) -> str:
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    done = subprocess.run([sys.executable, "-c", COMPILE, str(cache)], capture_output=True, text=True, env=env,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done.stdout + done.stderr
+
+
+def test_a_program_compiled_before_packing_loads_from_the_restored_cache(tmp_path):
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    assert "cache hit for 'jit_product'" not in _compile(cache).lower()
+    assert _gpu_sh("cache-save", OUT=str(out), GEM_MJX_JAX_CACHE=str(cache)).returncode == 0
+    subprocess.run(["rm", "-rf", str(cache)], check=True)
+    assert _gpu_sh("cache-restore", OUT=str(tmp_path / "o"), JAX_CACHE_IN=str(out),
+                   GEM_MJX_JAX_CACHE=str(cache)).returncode == 0
+    assert "persistent compilation cache hit for 'jit_product'" in _compile(cache).lower()
