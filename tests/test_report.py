@@ -288,3 +288,12 @@ def test_report_lists_value_estimates_outside_what_the_rewards_allow(tmp_path):
     clean = _write_run(tmp_path / "clean", "tdmpc2", "h1hand-stand", [10.0])
     report.report([clean], out=tmp_path / "out2", echo=lambda *_: None)
     assert "Every estimate of every seed stayed inside." in (tmp_path / "out2" / "report.md").read_text()
+
+
+def test_a_run_dir_whose_task_cannot_be_built_is_named_as_not_checked(tmp_path):
+    gone = _write_run(tmp_path / "gone", "tdmpc2", "h1hand-nosuchtask", [10.0])
+    report.report([gone], out=tmp_path / "out", echo=lambda *_: None)
+    text = (tmp_path / "out" / "report.md").read_text()
+    section = text[text.index("## Value estimates and the rewards' range"):]
+    assert f"Not checked: `{gone}` (" in section and "nosuchtask" in section
+    assert "stayed inside" not in section

@@ -150,12 +150,12 @@ def section(runs) -> list[str]:
     from gem_mjx import config as config_lib
     from gem_mjx.host.run_dir import read_metrics
 
-    rows, ranges = [], []
+    rows, ranges, unchecked = [], [], []
     for run in runs:
         try:
             allowed = for_config(config_lib.load_file(Path(run.path) / "config.yaml"))
         except (config_lib.ConfigError, ValueError) as err:  # a config this version cannot build
-            rows.append([f"`{run.path}`", "", "", f"not checked: {err}", "", "", ""])
+            unchecked.append(f"Not checked: `{run.path}` ({err}).")
             continue
         ranges.append(f"{run.label} on {run.task}: {allowed.describe()}")
         for e in excursions(read_metrics(run.path), allowed):
@@ -164,9 +164,9 @@ def section(runs) -> list[str]:
     head = ["## Value estimates and the rewards' range", "",
             "Every logged value estimate (" + ", ".join(f"`{m}`" for m in VALUE_METRICS) + "; each seed's"
             f" chunk means) against the range its rewards allow, with {SLACK:.0%} slack: "
-            + "; ".join(dict.fromkeys(ranges)) + ".", ""]
+            + "; ".join(dict.fromkeys(ranges)) + ".", "", *(line for u in unchecked for line in (u, ""))]
     if not rows:
-        return head + ["Every estimate of every seed stayed inside.", ""]
+        return head + (["Every estimate of every seed stayed inside.", ""] if ranges else [])
     columns = ["run dir", "seed", "metric", "first outside at step", "value there", "farthest"]
     return head + ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns),
-                   *("| " + " | ".join(r[:len(columns)]) + " |" for r in rows), ""]
+                   *("| " + " | ".join(r) + " |" for r in rows), ""]
