@@ -7,6 +7,7 @@
 #   bash benchmarks/gpu.sh env                 `gem-mjx bench env` for TASKS x NUM_ENVS
 #   bash benchmarks/gpu.sh run CMD [ARG ...]   any command with the same environment and a log
 #   bash benchmarks/gpu.sh cache-save          pack `gem-mjx train`'s compiled programs into $OUT
+#   bash benchmarks/gpu.sh cache-build RUNS    compile the programs of training runs, then cache-save
 #   bash benchmarks/gpu.sh cache-restore       unpack them from .jax_cache/ (every subcommand does)
 #   bash benchmarks/gpu.sh learn-start RUNS    start training runs as detached processes
 #   bash benchmarks/gpu.sh learn-wait          wait for them; copy their results under $OUT
@@ -63,7 +64,11 @@
 # it loads them instead of compiling (only the tracing remains); a program not in it (other
 # code, shapes or card) just compiles. JAX's cache keys depend on the cache directory's path
 # (JAX 0.10 and 0.11): the pieces must be unpacked into the path they were packed from, which
-# they record (a restore elsewhere says so).
+# they record (a restore elsewhere says so). cache-build RUNS (learn-start's format) starts the
+# runs, stops each once its first chunk is logged (the training chunk compiled; the evaluation
+# program compiles beside it), waits at most CACHE_BUILD_LIMIT seconds (default 420) in all,
+# then packs the cache; CACHE_CLEAR=1 empties the cache first, so that it holds these runs'
+# programs alone.
 set -uo pipefail
 
 OUT=${OUT:-/tmp/out}
@@ -101,6 +106,30 @@ cache_save() {
   tar -C "$dir" --exclude=.restored -czf - . | split -b 15000000 -d - "$OUT/jax_cache.tgz.part-"
   echo "packed $(find "$dir" -type f ! -name '.*' | wc -l) files of $dir ($(du -sh "$dir" | cut -f1)) into:"
   ls -l "$OUT"/jax_cache.tgz.part-*
+}
+
+cache_build() {
+  local spec=${1:-${RUNS:-}} dir end run name
+  [ -n "$spec" ] || { echo "usage: gpu.sh cache-build \"NAME=TRAIN ARGS;NAME2=TRAIN ARGS\"" >&2; exit 2; }
+  dir=$(train_cache_dir)
+  [ -n "${CACHE_CLEAR:-}" ] && rm -rf "$dir"
+  ensure_installed
+  learn_start "$spec"
+  end=$(( $(date +%s) + ${CACHE_BUILD_LIMIT:-420} ))
+  IFS=';' read -ra runs <<< "$spec"
+  for run in "${runs[@]}"; do
+    name=${run%%=*}
+    while [ "$(date +%s)" -lt "$end" ] && [ ! -s "/tmp/gem_runs/$name/metrics.jsonl" ] \
+          && pgrep -f "run_dir=/tmp/gem_runs/$name " > /dev/null; do sleep 2; done
+    [ -s "/tmp/gem_runs/$name/metrics.jsonl" ] && echo "$name compiled" || { echo "$name: no chunk logged:"; tail -5 "/tmp/gem_runs/$name.log"; }
+  done
+  # Only these runs' Python processes (another job may be training beside them).
+  for run in "${runs[@]}"; do pkill -INT -f "^[^ ]*python[0-9.]* -m gem_mjx.cli train .*run_dir=/tmp/gem_runs/${run%%=*} "; done
+  end=$(( $(date +%s) + 120 ))
+  for run in "${runs[@]}"; do
+    while [ "$(date +%s)" -lt "$end" ] && pgrep -f "run_dir=/tmp/gem_runs/${run%%=*} " > /dev/null; do sleep 2; done
+  done
+  cache_save
 }
 
 ensure_installed() {
@@ -244,6 +273,7 @@ case "$command" in
   install) install_wheels && cache_restore ;;
   cache-save) cache_save ;;
   cache-restore) cache_restore ;;
+  cache-build) cache_build "$@" ;;
   matrix) matrix "$@" ;;
   env) ensure_installed; env_bench ;;
   run) run_logged "$@" ;;
@@ -252,6 +282,6 @@ case "$command" in
   start) start_detached "$@" ;;
   wait) wait_detached "$@" ;;
   *)
-    echo "usage: bash benchmarks/gpu.sh install | matrix NAME | env | run CMD [ARG ...] | learn-start RUNS | learn-wait [SECONDS] | start SUB [ARG ...] | wait [SECONDS] | cache-save | cache-restore" >&2
+    echo "usage: bash benchmarks/gpu.sh install | matrix NAME | env | run CMD [ARG ...] | learn-start RUNS | learn-wait [SECONDS] | start SUB [ARG ...] | wait [SECONDS] | cache-save | cache-restore | cache-build RUNS" >&2
     exit 2 ;;
 esac

@@ -1,20 +1,27 @@
-"""benchmarks/gpu.sh cache-save / cache-restore: the compilation cache packed into pieces and
-unpacked byte for byte where it came from (once), a restore elsewhere warned of, and a JAX
-program compiled before the packing loaded from the restored cache in a fresh process."""
+"""benchmarks/gpu.sh cache-save / cache-restore / cache-build: the compilation cache packed into
+pieces and unpacked byte for byte where it came from (once), a restore elsewhere warned of, a
+JAX program compiled before the packing loaded from the restored cache in a fresh process, and
+a training run stopped once compiled with its programs packed."""
 
+import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _gpu_sh(*args, **env):
-    return subprocess.run(["bash", "benchmarks/gpu.sh", *args], cwd=ROOT, capture_output=True, text=True,
-                          env={**os.environ, **env}, timeout=120)
+def _gpu_sh(*args, timeout=120, **env):
+    # From a folder without .whl/ (a checkout may hold the GPU machine's wheels there): gem_mjx is
+    # importable from the installed package.
+    cwd = Path(env["OUT"]).parent / "cwd"
+    cwd.mkdir(exist_ok=True)
+    return subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu.sh"), *args], cwd=cwd, capture_output=True,
+                          text=True, env={**os.environ, **env}, timeout=timeout)
 
 
 def test_the_cache_round_trips_in_pieces_and_is_restored_once(tmp_path):
@@ -74,3 +81,31 @@ def test_a_program_compiled_before_packing_loads_from_the_restored_cache(tmp_pat
     assert _gpu_sh("cache-restore", OUT=str(tmp_path / "o"), JAX_CACHE_IN=str(out),
                    GEM_MJX_JAX_CACHE=str(cache)).returncode == 0
     assert "persistent compilation cache hit for 'jit_product'" in _compile(cache).lower()
+
+
+@pytest.mark.slow  # compiles a tiny training job
+def test_cache_build_stops_a_run_once_compiled_and_packs_its_programs(tmp_path):
+    import shutil
+    import tarfile
+
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    (cache).mkdir()
+    (cache / "jit_old-cache").write_bytes(b"an earlier job's")  # CACHE_CLEAR=1 drops it
+    name = f"cache-build-test-{os.getpid()}"  # gpu.sh's run dirs are under /tmp/gem_runs
+    spec = (f"{name}=algo=tdmpc2 preset=tiny task=cartpole-balance num_envs=2 seed_steps=100 steps=5000"
+            " log_every=100 eval_every=2500 eval_episodes=1 capacity=1000 checkpoint_every=0 save_replay=false")
+    try:
+        done = _gpu_sh("cache-build", spec, timeout=900, OUT=str(out), GEM_MJX_JAX_CACHE=str(cache), CACHE_CLEAR="1")
+        assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+        assert f"{name} compiled" in done.stdout
+        summary = json.loads((Path("/tmp/gem_runs") / name / "summary.json").read_text())
+        assert summary["stopped"] and summary["steps"] < 5000  # stopped early, cleanly
+    finally:
+        shutil.rmtree(Path("/tmp/gem_runs") / name, ignore_errors=True)
+        Path(f"/tmp/gem_runs/{name}.log").unlink(missing_ok=True)
+    packed = out / "packed.tgz"
+    packed.write_bytes(b"".join(p.read_bytes() for p in sorted(out.glob("jax_cache.tgz.part-*"))))
+    with tarfile.open(packed) as tar:
+        names = [Path(n).name for n in tar.getnames()]
+    assert any(n.startswith("jit_chunk-") for n in names) and any(n.startswith("jit_evaluate-") for n in names)
+    assert "jit_old-cache" not in names and ".saved_from" in names
