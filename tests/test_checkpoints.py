@@ -320,6 +320,8 @@ def test_values_outside_the_range_are_warned_once_listed_and_kept_across_a_resum
     assert all(100 <= e["first_step"] <= 300 and e["worst_value"] >= e["first_value"] > 0 for e in listed)
     assert "value estimates outside" in messages[-1]
     # The checkpoint keeps the list: the resumed job warns only of new (seed, metric) pairs.
+    legacy = tmp_path / "legacy"
+    shutil.copytree(run_dir, legacy)
     resumed_messages = []
     cfg = run_dir_lib.resume_config(run_dir, ["steps=400"])
     resumed = loop.train(cfg, echo=resumed_messages.append, resume=run_dir)
@@ -329,3 +331,15 @@ def test_values_outside_the_range_are_warned_once_listed_and_kept_across_a_resum
     assert all(after[k]["first_step"] == before[k]["first_step"] for k in before)
     new = [m for m in resumed_messages if m.startswith("warning: seed ")]
     assert len(new) == len(after) - len(before)
+    # A checkpoint from before the check has no list: the resumed job finds it in the log it keeps.
+    real_restore = checkpoint.Checkpoints.restore
+
+    def restore_without_list(self, step, fresh_replay):
+        carry, host = real_restore(self, step, fresh_replay=fresh_replay)
+        host.pop("out_of_range")
+        return carry, host
+
+    monkeypatch.setattr(checkpoint.Checkpoints, "restore", restore_without_list)
+    from_legacy = loop.train(run_dir_lib.resume_config(legacy, ["steps=400"]), echo=lambda *_: None, resume=legacy)
+    again = {(e["seed"], e["metric"]): e for e in from_legacy.out_of_range}
+    assert again.keys() >= before.keys() and all(again[k]["first_step"] == before[k]["first_step"] for k in before)

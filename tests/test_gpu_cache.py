@@ -19,7 +19,7 @@ def _gpu_sh(*args, timeout=120, **env):
     # From a folder without .whl/ (a checkout may hold the GPU machine's wheels there): gem_mjx is
     # importable from the installed package.
     cwd = Path(env["OUT"]).parent / "cwd"
-    cwd.mkdir(exist_ok=True)
+    cwd.mkdir(parents=True, exist_ok=True)
     return subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu.sh"), *args], cwd=cwd, capture_output=True,
                           text=True, env={**os.environ, **env}, timeout=timeout)
 
@@ -90,7 +90,11 @@ def test_cache_build_stops_a_run_once_compiled_and_packs_its_programs(tmp_path):
 
     cache, out = tmp_path / "cache", tmp_path / "out"
     (cache).mkdir()
-    (cache / "jit_old-cache").write_bytes(b"an earlier job's")  # CACHE_CLEAR=1 drops it
+    (cache / "jit_old-cache").write_bytes(b"an earlier job's")  # CACHE_CLEAR=1 drops it...
+    carried = tmp_path / "carried"
+    carried.mkdir()
+    (carried / "jit_carried-cache").write_bytes(b"a carried job's")
+    assert _gpu_sh("cache-save", OUT=str(tmp_path / "cwd" / ".jax_cache"), GEM_MJX_JAX_CACHE=str(carried)).returncode == 0
     name = f"cache-build-test-{os.getpid()}"  # gpu.sh's run dirs are under /tmp/gem_runs
     spec = (f"{name}=algo=tdmpc2 preset=tiny task=cartpole-balance num_envs=2 seed_steps=100 steps=5000"
             " log_every=100 eval_every=2500 eval_episodes=1 capacity=1000 checkpoint_every=0 save_replay=false")
@@ -109,3 +113,30 @@ def test_cache_build_stops_a_run_once_compiled_and_packs_its_programs(tmp_path):
         names = [Path(n).name for n in tar.getnames()]
     assert any(n.startswith("jit_chunk-") for n in names) and any(n.startswith("jit_evaluate-") for n in names)
     assert "jit_old-cache" not in names and ".saved_from" in names
+    assert "jit_carried-cache" not in names  # ...and unpacks nothing carried into the cleared cache
+
+
+def test_cache_build_refuses_a_bad_or_used_run_name_before_starting_anything(tmp_path):
+    out = tmp_path / "out"
+    bad = _gpu_sh("cache-build", "a.b=algo=tdmpc2", OUT=str(out), GEM_MJX_JAX_CACHE=str(tmp_path / "c"))
+    assert bad.returncode == 2 and "run name 'a.b': use letters, digits, '_' and '-'" in bad.stderr
+    used = Path("/tmp/gem_runs") / f"cache-build-used-{os.getpid()}"
+    used.mkdir(parents=True)
+    try:
+        again = _gpu_sh("cache-build", f"{used.name}=algo=tdmpc2", OUT=str(out), GEM_MJX_JAX_CACHE=str(tmp_path / "c"))
+        assert again.returncode == 2 and f"{used} exists: name the run anew" in again.stderr
+        assert not (tmp_path / "c").exists() and not list(out.glob("jax_cache*"))
+    finally:
+        used.rmdir()
+
+
+def test_a_shorter_save_leaves_no_stale_pieces(tmp_path):
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    cache.mkdir()
+    (cache / "big-cache").write_bytes(np.random.default_rng(1).bytes(20_000_000))
+    assert _gpu_sh("cache-save", OUT=str(out), GEM_MJX_JAX_CACHE=str(cache)).returncode == 0
+    assert len(list(out.glob("jax_cache.tgz.part-*"))) == 2
+    (cache / "big-cache").unlink()
+    (cache / "small-cache").write_bytes(b"x")
+    assert _gpu_sh("cache-save", OUT=str(out), GEM_MJX_JAX_CACHE=str(cache)).returncode == 0
+    assert [p.name for p in out.glob("jax_cache.tgz.part-*")] == ["jax_cache.tgz.part-00"]

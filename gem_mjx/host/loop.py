@@ -179,8 +179,11 @@ class _Job:
         self.step, self.evaluations, self.next_eval = host["step"], host["evaluations"], host["next_eval"]
         self.wall_before = host["wall_s"]
         self.frozen = {int(k): v for k, v in host["frozen"].items()}
-        self.value_watch = ValueWatch(self.value_watch.allowed, host.get("out_of_range", ()))  # older checkpoints: none
         run_dir_lib.keep_metrics_until(run_dir, self.step)
+        if "out_of_range" in host:
+            self.value_watch = ValueWatch(self.value_watch.allowed, host["out_of_range"])
+        else:  # a checkpoint from before the value-range check: scan the log it keeps
+            self.value_watch.update(run_dir_lib.read_metrics(run_dir))
         config_lib.save(cfg, run_dir / "config.yaml")  # with the safe changes (steps, ...)
         self.echo(f"resuming from step {self.step} (checkpoint {self.checkpoints.root / str(self.step)})"
                   + ("" if host.get("save_replay") else "; its replay buffer was not saved: starting from an empty one"))
