@@ -136,6 +136,43 @@ def test_plots_are_written_and_not_blank(tmp_path):
     assert (low <= point).all() and (point <= high).all()
 
 
+def _has_color(image, color, tolerance=0.02):
+    """Whether any pixel of a PNG (float RGB[A]) is within ``tolerance`` of a matplotlib color."""
+    from matplotlib.colors import to_rgb
+
+    return bool((np.abs(image[..., :3] - np.array(to_rgb(color))).max(axis=-1) < tolerance).any())
+
+
+def test_each_algorithm_keeps_its_color_and_published_curves_take_theirs(tmp_path):
+    from viz import plots
+    from gem_mjx.config import algo_config_names
+
+    colors = [plots._ALGO_COLORS[name] for name in algo_config_names()]  # every variant has one
+    assert len(set(colors)) == len(colors)
+    tdmpc2 = _write_run(tmp_path / "t", "tdmpc2", "h1hand-stand", [50.0, 60.0, 70.0])
+    gem = _write_run(tmp_path / "g", "gem", "h1hand-stand", [80.0, 90.0, 100.0])
+    gem_kl = _write_run(tmp_path / "k", "gem", "h1hand-stand", [70.0, 95.0, 99.0], config={"agent": {"kl_coef": 10.0}})
+    walk = _write_run(tmp_path / "w", "gem", "h1hand-walk", [5.0, 6.0, 7.0])
+    runs = [report.load_run(p) for p in (tdmpc2, gem_kl, gem, walk)]
+    by_path = plots.run_colors(runs)
+    assert by_path[tdmpc2] == plots._ALGO_COLORS["tdmpc2"] and by_path[walk] == plots._ALGO_COLORS["gem"]
+    # Two gem runs in one panel: the first keeps gem's color, the other takes one no line uses.
+    assert by_path[gem_kl] == plots._ALGO_COLORS["gem"]
+    assert by_path[gem] not in (by_path[gem_kl], by_path[tdmpc2], plots.reference_color("BMPC"))
+    assert plots.reference_color("TD-MPC2") == by_path[tdmpc2] and plots.reference_color("PO-MPC") == plots._ALGO_COLORS["pompc"]
+
+    # In the figure: a lone TD-MPC2 run is drawn in its color, not in matplotlib's first one.
+    import matplotlib.image as mpimg
+
+    out = report.report([tdmpc2], out=tmp_path / "r", echo=lambda *_: None)
+    image = mpimg.imread(out["curves"])
+    assert _has_color(image, plots._ALGO_COLORS["tdmpc2"]) and not _has_color(image, plots._ALGO_COLORS["gem"])
+    ref = _write_reference(tmp_path / "ref.json")
+    out = report.report([gem], out=tmp_path / "r2", echo=lambda *_: None, reference=ref)
+    image = mpimg.imread(out["curves"])
+    assert _has_color(image, plots.reference_color("TD-MPC2")) and _has_color(image, plots.reference_color("BMPC"))
+
+
 def test_env_step_ticks_are_short_labels():
     from viz.plots import _env_steps_label
 

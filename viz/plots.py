@@ -2,7 +2,8 @@
 
 ``learning_curves.png``: IQM of evaluation returns over env steps with a 95% CI band, one
 line per run dir, one panel per task, published curves dashed; ``gate_rates.png``: the GEM
-variants' gate pass rates the same way. The statistics come from :mod:`gem_mjx.host.report`;
+variants' gate pass rates the same way. Each algorithm keeps its color across figures, and a
+published curve takes the color of the algorithm it names. The statistics come from :mod:`gem_mjx.host.report`;
 matplotlib is imported only when a figure is drawn (only ``viz/`` imports it).
 """
 
@@ -44,16 +45,53 @@ def _label_env_steps(ax) -> None:
     ax.xaxis.set_major_formatter(FuncFormatter(_env_steps_label))
 
 
+# One color per algorithm in every figure, and a published curve in its algorithm's color
+# (dashed), so that figures of different tasks and reports read alike.
+_ALGO_COLORS = {"gem": "C0", "tdmpc2": "C1", "bmpc": "C2", "pompc_lr": "C3", "pompc": "C4",
+                "gem_no_gpd": "C5", "gem_only_pi_bc": "C6", "gem_only_pi_s": "C8"}
+_SPARE_COLORS = ("C9", "C7", "tab:olive", "tab:cyan", "k")
+
+
+def _algo_key(name: str) -> str:
+    """'TD-MPC2' -> 'tdmpc2', 'PO-MPC' -> 'pompc': a published method's name as an algo."""
+    return "".join(ch for ch in name.lower() if ch.isalnum() or ch == "_")
+
+
+def run_colors(runs: list[Run]) -> dict[Path, str]:
+    """Run dir -> color: its algorithm's, except that a second run of an algorithm in one
+    task's panel (other settings) takes a color no algorithm has, while one is left."""
+    colors: dict[Path, str] = {}
+    for task in sorted({r.task for r in runs}):
+        panel = [r for r in runs if r.task == task]
+        taken = {_ALGO_COLORS[r.algo] for r in panel if r.algo in _ALGO_COLORS}
+        # Colors of no algorithm first: a published curve may take any algorithm's.
+        spare = [c for c in (*_SPARE_COLORS, *_ALGO_COLORS.values()) if c not in taken]
+        used: set[str] = set()
+        for run in panel:
+            color = _ALGO_COLORS.get(run.algo)
+            if color is None or color in used:
+                color = spare.pop(0) if spare else "k"
+            used.add(color)
+            colors[run.path] = color
+    return colors
+
+
+def reference_color(method: str) -> str:
+    """A published method's color: that of the algorithm it names, else a spare one."""
+    return _ALGO_COLORS.get(_algo_key(method), "tab:gray")
+
+
 def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | None = None) -> Path:
     """Each run's evaluation-return IQM and 95% CI over env steps, with ``reference``'s
     published curves dashed where a task matches; written to ``path``."""
     tasks = sorted({r.task for r in runs})
     plt, fig, axes = _panels(tasks)
+    colors = run_colors(runs)
     for run in runs:
         point, low, high = curve(run.eval_returns)
         ax = axes[run.task]
-        line, = ax.plot(run.eval_steps, point, label=f"{run.label} ({run.path.name})")
-        ax.fill_between(run.eval_steps, low, high, color=line.get_color(), alpha=0.25)
+        ax.plot(run.eval_steps, point, color=colors[run.path], label=f"{run.label} ({run.path.name})")
+        ax.fill_between(run.eval_steps, low, high, color=colors[run.path], alpha=0.25)
     for method, curves in (reference or {}).items():
         for task, ax in axes.items():
             key = reference_key(task, curves)
@@ -62,7 +100,8 @@ def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | Non
                 last = max(int(r.eval_steps[-1]) for r in runs if r.task == task)
                 steps, values = curves[key]
                 keep = steps <= steps[min(np.searchsorted(steps, last), steps.size - 1)]
-                ax.plot(steps[keep], values[keep], "o--", markersize=3, linewidth=1, label=f"published {method}")
+                ax.plot(steps[keep], values[keep], "o--", markersize=3, linewidth=1, color=reference_color(method),
+                        label=f"published {method}")
     for task, ax in axes.items():
         ax.set(title=task, xlabel="env steps", ylabel="eval return (IQM, 95% CI)")
         _label_env_steps(ax)
@@ -81,15 +120,15 @@ def plot_gate_rates(runs: list[Run], path: Path) -> Path | None:
     if not gated:
         return None
     plt, fig, axes = _panels(sorted({r.task for r in gated}))
+    colors = run_colors(gated)
     for run in gated:
         ax = axes[run.task]
-        color = None
+        color = colors[run.path]
         for role, style in (("bc", "-"), ("reg", "--")):
             if role in run.gate_rates:
                 steps, rates = run.gate_rates[role]
                 point, low, high = curve(rates)
-                line, = ax.plot(steps, point, style, color=color, label=f"{role} gate, {run.path.name}")
-                color = line.get_color()
+                ax.plot(steps, point, style, color=color, label=f"{role} gate, {run.path.name}")
                 ax.fill_between(steps, low, high, color=color, alpha=0.2)
     for task, ax in axes.items():
         ax.set(title=task, xlabel="env steps", ylabel="gate pass rate (IQM over seeds)", ylim=(0, 1))
