@@ -90,6 +90,55 @@ def test_report_numbers_match_a_direct_computation(tmp_path):
     assert f"{rows['h1hand-walk'].iqm:.1f}" in text and "excluded: reach" in text and "gate_rates.png" in text
 
 
+def _improvement_direct(x, y):
+    """rliable's P(X > Y) by a double loop over seed pairs, averaged over tasks."""
+    per_task = []
+    for xs, ys in zip(x, y):
+        wins = sum(1.0 if a > b else 0.5 if a == b else 0.0 for a in xs for b in ys)
+        per_task.append(wins / (len(xs) * len(ys)))
+    return float(np.mean(per_task))
+
+
+def test_probability_of_improvement_matches_a_direct_computation():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        tasks = rng.integers(1, 4)
+        x = [np.round(rng.normal(size=rng.integers(2, 7)) * 3) for _ in range(tasks)]  # rounded: ties occur
+        y = [np.round(rng.normal(size=rng.integers(2, 7)) * 3 + 1) for _ in range(tasks)]
+        point, low, high = report.probability_of_improvement(x, y)
+        assert point == pytest.approx(_improvement_direct(x, y), abs=1e-12)
+        assert report.probability_of_improvement(y, x)[0] == pytest.approx(1 - point, abs=1e-12)
+        assert 0 <= low <= point <= high <= 1
+    # The CI against a direct stratified bootstrap (each algorithm's seeds resampled per task).
+    x, y = [rng.normal(size=5), rng.normal(size=4)], [rng.normal(size=5) + 0.5, rng.normal(size=6)]
+    draws = []
+    for _ in range(4000):
+        draws.append(_improvement_direct([rng.choice(v, v.size) for v in x], [rng.choice(v, v.size) for v in y]))
+    _, low, high = report.probability_of_improvement(x, y)
+    np.testing.assert_allclose([low, high], np.percentile(draws, [2.5, 97.5]), atol=0.04)
+    # Every seed of X above every seed of Y: 1 with no spread.
+    assert report.probability_of_improvement([np.array([5.0, 6.0, 7.0])], [np.array([1.0, 2.0])]) == (1.0, 1.0, 1.0)
+
+
+def test_report_gives_the_probability_of_improvement_of_every_pair_over_common_tasks(tmp_path):
+    runs = [_write_run(tmp_path / "g1", "gem", "h1hand-stand", [100, 150, 200]),
+            _write_run(tmp_path / "g2", "gem", "h1hand-walk", [30, 40, 20]),
+            _write_run(tmp_path / "t1", "tdmpc2", "h1hand-stand", [30, 160, 35]),
+            _write_run(tmp_path / "t2", "tdmpc2", "h1hand-walk", [25, 9, 40]),
+            _write_run(tmp_path / "b1", "bmpc", "h1hand-stand", [250, 260])]
+    report.report(runs, out=tmp_path / "r", echo=lambda *_: None)
+    text = (tmp_path / "r" / "report.md").read_text()
+    rows = {tuple(cell.strip() for cell in line.split("|")[1:3]): line for line in text.splitlines()
+            if line.startswith("| gem |") or line.startswith("| tdmpc2 | bmpc")}
+    both = _improvement_direct([[100, 150, 200], [30, 40, 20]], [[30, 160, 35], [25, 9, 40]])
+    assert f"| {both:.2f} |" in rows["gem", "tdmpc2"] and "h1hand-stand 3 / 3; h1hand-walk 3 / 3" in rows["gem", "tdmpc2"]
+    assert "h1hand-walk" not in rows["gem", "bmpc"] and "| 0.00 | [0.00, 0.00] |" in rows["gem", "bmpc"]
+    assert f"| {_improvement_direct([[30, 160, 35]], [[250, 260]]):.2f} |" in rows["tdmpc2", "bmpc"]
+    # One algorithm alone: no such section.
+    report.report(runs[:2], out=tmp_path / "one", echo=lambda *_: None)
+    assert "Probability of improvement" not in (tmp_path / "one" / "report.md").read_text()
+
+
 def test_runs_that_differ_in_a_learning_setting_are_kept_apart_and_labelled(tmp_path):
     """A lever's check (the same algo and task, one setting changed) gives two rows; run dirs
     that differ only in seeds, steps, evaluation, logging or checkpoints pool."""

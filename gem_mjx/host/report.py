@@ -9,6 +9,8 @@ resampled within each task), over every task except reach ones, whose return ran
 resampled independently: that is the stratification). Run dirs of one algorithm whose configs
 differ in a setting that changes learning are kept apart, each labelled with its values of
 the differing settings (:func:`label_runs`), so that a lever's check reads as two rows.
+Between every two labels: rliable's probability of improvement P(X > Y) over their common
+tasks, with a stratified bootstrap CI (:func:`probability_of_improvement`).
 
 With ``reference=FILE.json`` (published curves, ``{"source": ..., METHOD: {TASK: {STEP:
 RETURN}}}``, e.g. ``{"source": "TD-MPC2's released DMC curves", "tdmpc2": {"cartpole-swingup":
@@ -249,24 +251,32 @@ class Row:
 HEADER = ["algo", "task", "seeds", "frozen", "env steps", "IQM", "95% CI"]
 
 
+def final_scores(runs: list[Run], at: int | None = None) -> dict[tuple[str, str], tuple[np.ndarray, int, list[Run]]]:
+    """(label, task) -> (each seed's last evaluation return at or before ``at`` (its last when
+    None), finite ones only; the earliest env step among them; the run dirs), run dirs of one
+    label and task pooled (:func:`label_runs`); groups without a score left out."""
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for run in runs:
+        groups.setdefault((run.label, run.task), []).append(run)
+    scores = {}
+    for key, members in sorted(groups.items()):
+        scored = [r.returns_at(at) for r in members]
+        final = np.concatenate([returns for returns, _ in scored])
+        final = final[np.isfinite(final)]
+        if final.size:
+            scores[key] = (final, min(used for _, used in scored), members)
+    return scores
+
+
 def summarize(runs: list[Run], exclude: tuple[str, ...] = ("reach",),
               at: int | None = None) -> tuple[list[Row], list[Row]]:
     """Per-(label, task) rows (run dirs of the same algorithm, settings and task pool their
     seeds: :func:`label_runs`) and per-label aggregate rows over tasks whose name does not end
     in one of ``exclude``; each seed scores its last evaluation (at or before env step ``at``
     when given)."""
-    groups: dict[tuple[str, str], list[Run]] = {}
-    for run in runs:
-        groups.setdefault((run.label, run.task), []).append(run)
     per_task, scores = [], {}
-    for (algo, task), members in sorted(groups.items()):
-        scored = [r.returns_at(at) for r in members]
-        final = np.concatenate([returns for returns, _ in scored])
-        final = final[np.isfinite(final)]
-        if not final.size:
-            continue
+    for (algo, task), (final, step, members) in final_scores(runs, at).items():
         point, low, high = iqm_with_ci([final])
-        step = min(used for _, used in scored)
         per_task.append(Row(algo, task, final.size, sum(len(r.frozen) for r in members), step, point, low, high))
         if not task.split("-")[-1] in exclude:
             scores.setdefault(algo, []).append((task, final, step))
@@ -277,6 +287,50 @@ def summarize(runs: list[Run], exclude: tuple[str, ...] = ("reach",),
         aggregate.append(Row(algo, f"{len(items)} tasks", sum(f.size for _, f, _ in items), frozen,
                              min(s for _, _, s in items), point, low, high))
     return per_task, aggregate
+
+
+def probability_of_improvement(x: list[np.ndarray], y: list[np.ndarray], seed: int = 0) -> tuple[float, float, float]:
+    """P(X > Y) as rliable defines it: per task the probability that a seed of X scores above a
+    seed of Y (ties count half; the Mann-Whitney U over n * m), averaged over the tasks
+    (``x[t]``, ``y[t]``: task t's scores), with a 95% percentile bootstrap CI that resamples
+    each algorithm's seeds within each task (stratified). With one seed each the CI is the point."""
+    x = [np.asarray(v, np.float64) for v in x]
+    y = [np.asarray(v, np.float64) for v in y]
+
+    def statistic(*samples, axis=-1):
+        per_task = []
+        for xs, ys in zip(samples[0::2], samples[1::2]):
+            diff = xs[..., :, None] - ys[..., None, :]
+            per_task.append(((diff > 0) + 0.5 * (diff == 0)).mean(axis=(-2, -1)))
+        return np.mean(per_task, axis=0)
+
+    samples = tuple(v for pair in zip(x, y) for v in pair)
+    point = float(statistic(*samples))
+    if all(len(v) < 2 for v in samples):
+        return point, point, point
+    result = stats.bootstrap(samples, statistic, n_resamples=RESAMPLES, confidence_level=CONFIDENCE,
+                             method="percentile", vectorized=True, random_state=np.random.default_rng(seed))
+    return point, float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def improvement_table(runs: list[Run], at: int | None = None) -> list[str]:
+    """A markdown table of P(X > Y) [95% CI] for every pair of labels (in the order the run
+    dirs were given) over the tasks both have scores on; empty with fewer than two labels."""
+    scores = final_scores(runs, at)
+    labels = list(dict.fromkeys(r.label for r in runs))
+    lines = []
+    for i, first in enumerate(labels):
+        for second in labels[i + 1:]:
+            tasks = sorted({t for (label, t) in scores if label == first} & {t for (label, t) in scores if label == second})
+            if not tasks:
+                continue
+            point, low, high = probability_of_improvement([scores[first, t][0] for t in tasks],
+                                                          [scores[second, t][0] for t in tasks])
+            seeds = "; ".join(f"{t} {scores[first, t][0].size} / {scores[second, t][0].size}" for t in tasks)
+            lines.append(f"| {first} | {second} | {seeds} | {point:.2f} | [{low:.2f}, {high:.2f}] |")
+    if not lines:
+        return []
+    return ["| X | Y | tasks: seeds of X / Y | P(X > Y) | 95% CI |", "|---|---|---|---|---|", *lines]
 
 
 def markdown_table(rows: list[Row], published: list[str] = ()) -> str:
@@ -355,6 +409,15 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
         *([f"Published: {source} (`{reference}`), interpolated at each row's env steps.", ""]
           if reference else []),
         f"## Aggregate (stratified bootstrap over tasks; excluded: {excluded})", "", markdown_table(aggregate), "",
+    ]
+    improvement = improvement_table(runs, at)
+    if improvement:
+        text += ["## Probability of improvement", "",
+                 "P(X > Y): the probability that a seed of X scores above a seed of Y on a task (ties count"
+                 " half), averaged over the tasks both ran (every task: the measure does not depend on a"
+                 " task's return scale), with a stratified bootstrap 95% CI; the same scores as above.", "",
+                 *improvement, ""]
+    text += [
         "## Over training", "",
         "IQM [95% CI] of the evaluation return at each env step the runs evaluated at (env steps per"
         " seed as columns); published returns interpolated at the same steps.", "",
