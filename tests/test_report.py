@@ -257,6 +257,10 @@ def test_report_command_prints_the_table(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "| gem | humanoid-walk | 4 | 0 | 3,000 | 25.0 |" in printed
     assert (tmp_path / "out" / "report.md").exists() and (tmp_path / "out" / "learning_curves.png").exists()
+    assert "probability of improvement" not in printed  # one algorithm
+    other = _write_run(tmp_path / "other", "tdmpc2", "humanoid-walk", [1.0, 2.0, 3.0, 4.0])
+    assert cli.main(["report", str(run), str(other), f"out={tmp_path / 'out2'}"]) == 0
+    assert "| gem | tdmpc2 | humanoid-walk 4 / 4 | 1.00 | [1.00, 1.00] |" in capsys.readouterr().out
 
 
 def _write_reference(path):

@@ -433,5 +433,8 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     if aggregate:
         echo(f"aggregate (excluded: {excluded}):")
         echo(markdown_table(aggregate))
+    if improvement:
+        echo("probability of improvement:")
+        echo("\n".join(improvement))
     echo(f"wrote {out / 'report.md'}, {curves}" + (f", {gates}" if gates else ""))
     return {"runs": runs, "per_task": per_task, "aggregate": aggregate, "curves": curves, "gates": gates}
