@@ -115,7 +115,11 @@ def test_probability_of_improvement_matches_a_direct_computation():
     for _ in range(4000):
         draws.append(_improvement_direct([rng.choice(v, v.size) for v in x], [rng.choice(v, v.size) for v in y]))
     _, low, high = report.probability_of_improvement(x, y)
-    np.testing.assert_allclose([low, high], np.percentile(draws, [2.5, 97.5]), atol=0.04)
+    np.testing.assert_allclose([low, high], np.percentile(draws, [2.5, 97.5]), atol=0.012)
+    # A single seed on one side of a task stays fixed while the others are resampled.
+    point, low, high = report.probability_of_improvement([np.array([3.0]), rng.normal(size=4)],
+                                                         [rng.normal(size=3), rng.normal(size=5)])
+    assert low < point < high
     # Every seed of X above every seed of Y: 1 with no spread.
     assert report.probability_of_improvement([np.array([5.0, 6.0, 7.0])], [np.array([1.0, 2.0])]) == (1.0, 1.0, 1.0)
 
@@ -125,18 +129,35 @@ def test_report_gives_the_probability_of_improvement_of_every_pair_over_common_t
             _write_run(tmp_path / "g2", "gem", "h1hand-walk", [30, 40, 20]),
             _write_run(tmp_path / "t1", "tdmpc2", "h1hand-stand", [30, 160, 35]),
             _write_run(tmp_path / "t2", "tdmpc2", "h1hand-walk", [25, 9, 40]),
-            _write_run(tmp_path / "b1", "bmpc", "h1hand-stand", [250, 260])]
+            _write_run(tmp_path / "b1", "bmpc", "h1hand-stand", [150, 260])]
     report.report(runs, out=tmp_path / "r", echo=lambda *_: None)
     text = (tmp_path / "r" / "report.md").read_text()
     rows = {tuple(cell.strip() for cell in line.split("|")[1:3]): line for line in text.splitlines()
             if line.startswith("| gem |") or line.startswith("| tdmpc2 | bmpc")}
     both = _improvement_direct([[100, 150, 200], [30, 40, 20]], [[30, 160, 35], [25, 9, 40]])
     assert f"| {both:.2f} |" in rows["gem", "tdmpc2"] and "h1hand-stand 3 / 3; h1hand-walk 3 / 3" in rows["gem", "tdmpc2"]
-    assert "h1hand-walk" not in rows["gem", "bmpc"] and "| 0.00 | [0.00, 0.00] |" in rows["gem", "bmpc"]
-    assert f"| {_improvement_direct([[30, 160, 35]], [[250, 260]]):.2f} |" in rows["tdmpc2", "bmpc"]
+    assert "h1hand-walk" not in rows["gem", "bmpc"]
+    assert f"| {_improvement_direct([[100, 150, 200]], [[150, 260]]):.2f} |" in rows["gem", "bmpc"]  # 0.25
+    assert f"| {_improvement_direct([[30, 160, 35]], [[150, 260]]):.2f} |" in rows["tdmpc2", "bmpc"]  # 0.17
     # One algorithm alone: no such section.
     report.report(runs[:2], out=tmp_path / "one", echo=lambda *_: None)
     assert "Probability of improvement" not in (tmp_path / "one" / "report.md").read_text()
+
+
+def test_a_single_seed_beside_several_is_reported_with_the_others_resampled(tmp_path):
+    # One run dir of 1 seed beside one of 3 (another algorithm, and the same algorithm on another
+    # task): scipy's bootstrap refuses a 1-score sample, so it must stay fixed, not crash the report.
+    runs = [_write_run(tmp_path / "g1", "gem", "h1hand-stand", [120.0]),
+            _write_run(tmp_path / "g3", "gem", "h1hand-walk", [20.0, 30.0, 40.0]),
+            _write_run(tmp_path / "t3", "tdmpc2", "h1hand-stand", [30.0, 40.0, 130.0])]
+    out = report.report(runs, out=tmp_path / "r", echo=lambda *_: None)
+    gem = next(r for r in out["aggregate"] if r.algo == "gem")
+    assert gem.iqm == pytest.approx(_iqm_direct([120.0, 20.0, 30.0, 40.0]))
+    # Only walk's seeds vary: the stand score is in every resample.
+    draws = [_iqm_direct(np.r_[120.0, np.random.default_rng(i).choice([20.0, 30.0, 40.0], 3)]) for i in range(3000)]
+    np.testing.assert_allclose([gem.low, gem.high], np.percentile(draws, [2.5, 97.5]), atol=2.0)
+    text = (tmp_path / "r" / "report.md").read_text()
+    assert f"| gem | tdmpc2 | h1hand-stand 1 / 3 | {_improvement_direct([[120.0]], [[30.0, 40.0, 130.0]]):.2f} |" in text
 
 
 def test_runs_that_differ_in_a_learning_setting_are_kept_apart_and_labelled(tmp_path):
@@ -199,15 +220,18 @@ def test_each_algorithm_keeps_its_color_and_published_curves_take_theirs(tmp_pat
     colors = [plots._ALGO_COLORS[name] for name in algo_config_names()]  # every variant has one
     assert len(set(colors)) == len(colors)
     tdmpc2 = _write_run(tmp_path / "t", "tdmpc2", "h1hand-stand", [50.0, 60.0, 70.0])
-    gem = _write_run(tmp_path / "g", "gem", "h1hand-stand", [80.0, 90.0, 100.0])
+    gem = _write_run(tmp_path / "g", "gem", "h1hand-stand", [80.0, 90.0, 100.0], config={"agent": {"kl_coef": 1.0}})
     gem_kl = _write_run(tmp_path / "k", "gem", "h1hand-stand", [70.0, 95.0, 99.0], config={"agent": {"kl_coef": 10.0}})
     walk = _write_run(tmp_path / "w", "gem", "h1hand-walk", [5.0, 6.0, 7.0])
     runs = [report.load_run(p) for p in (tdmpc2, gem_kl, gem, walk)]
+    report.label_runs(runs)
     by_path = plots.run_colors(runs)
     assert by_path[tdmpc2] == plots._ALGO_COLORS["tdmpc2"] and by_path[walk] == plots._ALGO_COLORS["gem"]
-    # Two gem runs in one panel: the first keeps gem's color, the other takes one no line uses.
-    assert by_path[gem_kl] == plots._ALGO_COLORS["gem"]
-    assert by_path[gem] not in (by_path[gem_kl], by_path[tdmpc2], plots.reference_color("BMPC"))
+    # Two gem runs in one panel ("gem kl_coef=1.0" and "gem kl_coef=10.0"): the first label keeps
+    # gem's color whatever the order of the run dirs, the other takes one that no algorithm and
+    # no published curve has.
+    assert by_path[gem] == plots._ALGO_COLORS["gem"]
+    assert by_path[gem_kl] not in (*plots._ALGO_COLORS.values(), plots.reference_color("some other method"))
     assert plots.reference_color("TD-MPC2") == by_path[tdmpc2] and plots.reference_color("PO-MPC") == plots._ALGO_COLORS["pompc"]
 
     # In the figure: a lone TD-MPC2 run is drawn in its color, not in matplotlib's first one.
@@ -216,10 +240,13 @@ def test_each_algorithm_keeps_its_color_and_published_curves_take_theirs(tmp_pat
     out = report.report([tdmpc2], out=tmp_path / "r", echo=lambda *_: None)
     image = mpimg.imread(out["curves"])
     assert _has_color(image, plots._ALGO_COLORS["tdmpc2"]) and not _has_color(image, plots._ALGO_COLORS["gem"])
-    ref = _write_reference(tmp_path / "ref.json")
-    out = report.report([gem], out=tmp_path / "r2", echo=lambda *_: None, reference=ref)
+    # A lone BMPC run with both published curves: BMPC's run and curve share its color,
+    # TD-MPC2's curve has TD-MPC2's, and matplotlib's first color is nowhere.
+    bmpc = _write_run(tmp_path / "b", "bmpc", "h1hand-stand", [80.0, 90.0, 100.0])
+    out = report.report([bmpc], out=tmp_path / "r2", echo=lambda *_: None, reference=_write_reference(tmp_path / "ref.json"))
     image = mpimg.imread(out["curves"])
-    assert _has_color(image, plots.reference_color("TD-MPC2")) and _has_color(image, plots.reference_color("BMPC"))
+    assert _has_color(image, plots.reference_color("TD-MPC2")) and _has_color(image, plots._ALGO_COLORS["bmpc"])
+    assert not _has_color(image, plots._ALGO_COLORS["gem"])
 
 
 def test_env_step_ticks_are_short_labels():

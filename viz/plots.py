@@ -59,10 +59,11 @@ def _algo_key(name: str) -> str:
 
 def run_colors(runs: list[Run]) -> dict[Path, str]:
     """Run dir -> color: its algorithm's, except that a second run of an algorithm in one
-    task's panel (other settings) takes a color no algorithm has, while one is left."""
+    task's panel (other settings) takes a color no algorithm has, while one is left. Which run
+    keeps the algorithm's color follows the labels, not the order of the run dirs."""
     colors: dict[Path, str] = {}
     for task in sorted({r.task for r in runs}):
-        panel = [r for r in runs if r.task == task]
+        panel = sorted((r for r in runs if r.task == task), key=lambda r: (r.label, str(r.path)))
         taken = {_ALGO_COLORS[r.algo] for r in panel if r.algo in _ALGO_COLORS}
         # Colors of no algorithm first: a published curve may take any algorithm's.
         spare = [c for c in (*_SPARE_COLORS, *_ALGO_COLORS.values()) if c not in taken]
@@ -78,7 +79,7 @@ def run_colors(runs: list[Run]) -> dict[Path, str]:
 
 def reference_color(method: str) -> str:
     """A published method's color: that of the algorithm it names, else a spare one."""
-    return _ALGO_COLORS.get(_algo_key(method), "tab:gray")
+    return _ALGO_COLORS.get(_algo_key(method), "darkgoldenrod")
 
 
 def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | None = None) -> Path:

@@ -205,20 +205,35 @@ def iqm(scores, axis=None) -> np.ndarray:
     return stats.trim_mean(scores, 0.25, axis=axis)
 
 
+def stratified_bootstrap(samples: list[np.ndarray], statistic, seed: int = 0) -> tuple[float, float, float]:
+    """``statistic(*samples)`` and its percentile bootstrap CI, each sample resampled on its
+    own (stratified). A sample of one score stays as it is (there is nothing to resample,
+    and ``scipy.stats.bootstrap`` refuses it); with no larger sample the CI is the point.
+    ``statistic`` takes the samples as arrays whose last axis is the scores."""
+    samples = [np.asarray(s, np.float64) for s in samples]
+    point = float(statistic(*samples))
+    varied = [i for i, s in enumerate(samples) if s.size > 1]
+    if not varied:
+        return point, point, point
+
+    def with_fixed(*resampled, axis=-1):
+        batch = resampled[0].shape[:-1]
+        full = [np.broadcast_to(s, batch + s.shape) for s in samples]
+        for i, r in zip(varied, resampled):
+            full[i] = r
+        return statistic(*full)
+
+    result = stats.bootstrap(tuple(samples[i] for i in varied), with_fixed, n_resamples=RESAMPLES,
+                             confidence_level=CONFIDENCE, method="percentile", vectorized=True,
+                             random_state=np.random.default_rng(seed))
+    return point, float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
 def iqm_with_ci(samples: list[np.ndarray], seed: int = 0) -> tuple[float, float, float]:
     """IQM of the pooled ``samples`` and its percentile bootstrap CI, resampling each sample
     (task) on its own: a stratified bootstrap. With one score per sample the CI is the point."""
-    samples = [np.asarray(s, np.float64) for s in samples if len(s)]
-    point = float(iqm(np.concatenate(samples)))
-    if all(len(s) < 2 for s in samples):
-        return point, point, point
-
-    def pooled_iqm(*xs, axis):
-        return iqm(np.concatenate(xs, axis=axis), axis=axis)
-
-    result = stats.bootstrap(tuple(samples), pooled_iqm, n_resamples=RESAMPLES, confidence_level=CONFIDENCE,
-                             method="percentile", vectorized=True, random_state=np.random.default_rng(seed))
-    return point, float(result.confidence_interval.low), float(result.confidence_interval.high)
+    samples = [s for s in samples if len(s)]
+    return stratified_bootstrap(samples, lambda *xs: iqm(np.concatenate(xs, axis=-1), axis=-1), seed)
 
 
 def curve(values: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -293,24 +308,15 @@ def probability_of_improvement(x: list[np.ndarray], y: list[np.ndarray], seed: i
     """P(X > Y) as rliable defines it: per task the probability that a seed of X scores above a
     seed of Y (ties count half; the Mann-Whitney U over n * m), averaged over the tasks
     (``x[t]``, ``y[t]``: task t's scores), with a 95% percentile bootstrap CI that resamples
-    each algorithm's seeds within each task (stratified). With one seed each the CI is the point."""
-    x = [np.asarray(v, np.float64) for v in x]
-    y = [np.asarray(v, np.float64) for v in y]
-
-    def statistic(*samples, axis=-1):
+    each algorithm's seeds within each task (stratified; :func:`stratified_bootstrap`)."""
+    def statistic(*samples):
         per_task = []
         for xs, ys in zip(samples[0::2], samples[1::2]):
             diff = xs[..., :, None] - ys[..., None, :]
             per_task.append(((diff > 0) + 0.5 * (diff == 0)).mean(axis=(-2, -1)))
         return np.mean(per_task, axis=0)
 
-    samples = tuple(v for pair in zip(x, y) for v in pair)
-    point = float(statistic(*samples))
-    if all(len(v) < 2 for v in samples):
-        return point, point, point
-    result = stats.bootstrap(samples, statistic, n_resamples=RESAMPLES, confidence_level=CONFIDENCE,
-                             method="percentile", vectorized=True, random_state=np.random.default_rng(seed))
-    return point, float(result.confidence_interval.low), float(result.confidence_interval.high)
+    return stratified_bootstrap([v for pair in zip(x, y) for v in pair], statistic, seed)
 
 
 def improvement_table(runs: list[Run], at: int | None = None) -> list[str]:
