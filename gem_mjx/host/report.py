@@ -283,20 +283,18 @@ def final_scores(runs: list[Run], at: int | None = None) -> dict[tuple[str, str]
     return scores
 
 
-def summarize(runs: list[Run], exclude: tuple[str, ...] = ("reach",),
-              at: int | None = None) -> tuple[list[Row], list[Row]]:
-    """Per-(label, task) rows (run dirs of the same algorithm, settings and task pool their
-    seeds: :func:`label_runs`) and per-label aggregate rows over tasks whose name does not end
-    in one of ``exclude``; each seed scores its last evaluation (at or before env step ``at``
-    when given)."""
-    per_task, scores = [], {}
-    for (algo, task), (final, step, members) in final_scores(runs, at).items():
+def summarize(scores: dict, exclude: tuple[str, ...] = ("reach",)) -> tuple[list[Row], list[Row]]:
+    """Per-(label, task) rows of :func:`final_scores`' ``scores`` (run dirs of the same
+    algorithm, settings and task pool their seeds: :func:`label_runs`) and per-label aggregate
+    rows over tasks whose name does not end in one of ``exclude``."""
+    per_task, by_label = [], {}
+    for (algo, task), (final, step, members) in scores.items():
         point, low, high = iqm_with_ci([final])
         per_task.append(Row(algo, task, final.size, sum(len(r.frozen) for r in members), step, point, low, high))
         if not task.split("-")[-1] in exclude:
-            scores.setdefault(algo, []).append((task, final, step))
+            by_label.setdefault(algo, []).append((task, final, step))
     aggregate = []
-    for algo, items in sorted(scores.items()):
+    for algo, items in sorted(by_label.items()):
         point, low, high = iqm_with_ci([final for _, final, _ in items])
         frozen = sum(r.frozen for r in per_task if r.algo == algo)
         aggregate.append(Row(algo, f"{len(items)} tasks", sum(f.size for _, f, _ in items), frozen,
@@ -319,11 +317,9 @@ def probability_of_improvement(x: list[np.ndarray], y: list[np.ndarray], seed: i
     return stratified_bootstrap([v for pair in zip(x, y) for v in pair], statistic, seed)
 
 
-def improvement_table(runs: list[Run], at: int | None = None) -> list[str]:
-    """A markdown table of P(X > Y) [95% CI] for every pair of labels (in the order the run
-    dirs were given) over the tasks both have scores on; empty with fewer than two labels."""
-    scores = final_scores(runs, at)
-    labels = list(dict.fromkeys(r.label for r in runs))
+def improvement_table(scores: dict, labels: list[str]) -> list[str]:
+    """A markdown table of P(X > Y) [95% CI] for every pair of ``labels`` (in their order) over
+    the tasks both have :func:`final_scores` on; empty with fewer than two labels."""
     lines = []
     for i, first in enumerate(labels):
         for second in labels[i + 1:]:
@@ -391,7 +387,8 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     source, curves_ref = load_reference(reference) if reference is not None else ("", {})
     if at is not None and at <= 0:
         raise ConfigError(f"at must be a positive number of env steps, got {at}")
-    per_task, aggregate = summarize(runs, tuple(exclude), at)
+    scores = final_scores(runs, at)
+    per_task, aggregate = summarize(scores, tuple(exclude))
     if at is not None and not per_task:
         raise ConfigError(f"no run evaluated at or before env step {at}: the first evaluations are at "
                           + ", ".join(sorted({f"{int(r.eval_steps[0]):,}" for r in runs})))
@@ -416,7 +413,7 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
           if reference else []),
         f"## Aggregate (stratified bootstrap over tasks; excluded: {excluded})", "", markdown_table(aggregate), "",
     ]
-    improvement = improvement_table(runs, at)
+    improvement = improvement_table(scores, list(dict.fromkeys(r.label for r in runs)))
     if improvement:
         text += ["## Probability of improvement", "",
                  "P(X > Y): the probability that a seed of X scores above a seed of Y on a task (ties count"
