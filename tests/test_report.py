@@ -262,6 +262,18 @@ def test_runs_without_gate_rates_get_no_gate_plot(tmp_path):
     assert not (tmp_path / "r" / "gate_rates.png").exists()
 
 
+def test_a_gate_that_is_off_is_not_plotted(tmp_path):
+    # bmpc and gem_no_gpd log gate/bc_rate = 1 (every target kept) with the gate off
+    ungated = _write_run(tmp_path / "b", "bmpc", "h1hand-stand", [150, 180], gates=True,
+                         config={"gating": {"gate_bc": False}})
+    gated = _write_run(tmp_path / "g", "gem", "h1hand-stand", [140, 160], gates=True)
+    assert set(report.load_run(ungated).gate_rates) == {"reg"}
+    assert set(report.load_run(gated).gate_rates) == {"bc", "reg"}
+    both_off = _write_run(tmp_path / "n", "gem_no_gpd", "h1hand-stand", [100, 120], gates=True,
+                          config={"gating": {"gate_bc": False, "gate_reg": False}})
+    assert report.report([both_off], out=tmp_path / "r", echo=lambda *_: None)["gates"] is None
+
+
 def test_bad_run_dirs_give_one_line_errors(tmp_path, capsys):
     assert cli.main(["report", str(tmp_path / "missing")]) == 2
     err = capsys.readouterr().err

@@ -112,7 +112,10 @@ def load_run(path: str | Path) -> Run:
     if eval_steps.size == 0:
         raise ConfigError(f"{metrics} holds no evaluation returns yet (eval/return)")
     gate_rates = {}
+    gating = cfg.get("gating") or {}
     for role in ("bc", "reg"):
+        if gating.get(f"gate_{role}", True) is False:
+            continue  # an ungated variant logs a rate of 1 (every target kept): not a gate to plot
         steps, values = table(f"gate/{role}_rate")
         if steps.size:
             gate_rates[role] = (steps, values)
