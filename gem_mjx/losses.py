@@ -51,7 +51,7 @@ def regularized_td_target(reward, terminated, q_next, log_pi_next, log_reg_next,
 
 def td_targets(model: WorldModel, params, target_qs, next_z, reward, terminated, key, discount: float,
                kl_weight: float):
-    """TD targets of every Q ensemble: float[G, ...].
+    """TD targets of every Q ensemble, float[G, ...], and the soft penalty of ``Q_s``'s.
 
     Each ensemble bootstraps on its own policy's action a' (``Q_s`` on pi_s, ``Q_bc`` on
     pi_bc) with the min of 2 random target heads, without dropout (as TD-MPC2 evaluates its
@@ -60,10 +60,15 @@ def td_targets(model: WorldModel, params, target_qs, next_z, reward, terminated,
     coefficient in reward units, so no running scale of Q feeds back into its own target. The
     log-ratio at a squashed sample equals that of the pre-squash Gaussians (the tanh Jacobian
     cancels). Every other ensemble (TD-MPC2's included) has a zero log-ratio.
+
+    Returns:
+        (targets, penalty): ``penalty`` float[...] is ``kl_weight`` times that log-ratio, what
+        ``Q_s``'s target subtracts per step before the discount (None without a KL-regularized
+        ``Q_s``): Q_s is a soft value, so this is what separates it from a return.
     """
     key_pi, key_q = jax.random.split(key)
     means, log_stds = model.pi(params, next_z)  # [P, H, B, A]
-    actions, log_ratios, lams = [], [], []
+    actions, log_ratios, lams, penalty = [], [], [], None
     for role, k in zip(model.q_roles, jax.random.split(key_pi, len(model.q_roles))):
         i = model.policy_index(role)
         sample = model.sample(means[i], log_stds[i], k)
@@ -74,12 +79,13 @@ def td_targets(model: WorldModel, params, target_qs, next_z, reward, terminated,
             log_reg = gm.gaussian_log_density(sample.gaussian_sample, means[j], log_stds[j])
             log_ratios.append(log_pi - log_reg)
             lams.append(kl_weight)
+            penalty = kl_weight * (log_pi - log_reg)
         else:
             log_ratios.append(jnp.zeros(reward.shape))
             lams.append(0.0)
     q = model.q(params, next_z, jnp.stack(actions), key_q, "min", target=target_qs)  # [G, H, B]
     lam = jnp.array(lams).reshape((-1,) + (1,) * reward.ndim)
-    return regularized_td_target(reward[None], terminated[None], q, jnp.stack(log_ratios), 0.0, discount, lam)
+    return regularized_td_target(reward[None], terminated[None], q, jnp.stack(log_ratios), 0.0, discount, lam), penalty
 
 
 def termination_loss(logits, terminated, mask):
@@ -109,8 +115,8 @@ def world_model_loss(model: WorldModel, params, target_qs, batch: Batch, key, *,
     horizon = batch.action.shape[0]
     key_td, key_drop = jax.random.split(key)
     next_z = jax.lax.stop_gradient(model.encode(params, batch.obs[1:]))
-    td = jax.lax.stop_gradient(td_targets(model, params, target_qs, next_z, batch.reward, batch.terminated, key_td,
-                                          discount, kl_weight))  # [G, H, B]
+    td, penalty = jax.lax.stop_gradient(td_targets(model, params, target_qs, next_z, batch.reward, batch.terminated,
+                                                   key_td, discount, kl_weight))  # [G, H, B], [H, B] or None
     z = model.encode(params, batch.obs[0])
     zs, consistency = [z], 0.0
     for t in range(horizon):
@@ -123,6 +129,8 @@ def world_model_loss(model: WorldModel, params, target_qs, batch: Batch, key, *,
     reward_loss = rho_mean(reward_ce, batch.mask, rho)
     consistency = consistency / horizon
     metrics = {"loss/consistency": consistency, "loss/reward": reward_loss}
+    if penalty is not None:
+        metrics["value/soft_penalty"] = masked_mean(penalty, batch.mask)
     q_logits = model.q(params, zs[:-1], batch.action, reduce="logits", dropout_key=key_drop)  # [G, Q, H, B, bins]
     value_ce = gm.soft_ce(q_logits, td[:, None], c.num_bins, c.vmin, c.vmax)  # [G, Q, H, B]
     value_total = 0.0

@@ -37,7 +37,7 @@ def test_regularized_td_target_matches_the_soft_bellman_formula():
 
 @functools.partial(jax.jit, static_argnums=(0, 7, 8))
 def _td_targets(model, params, target_qs, next_z, reward, terminated, key, discount, weight):
-    return losses.td_targets(model, params, target_qs, next_z, reward, terminated, key, discount, weight)
+    return losses.td_targets(model, params, target_qs, next_z, reward, terminated, key, discount, weight)[0]
 
 
 def test_soft_td_targets_match_a_float64_reference(gem):
@@ -96,6 +96,8 @@ def test_td_target_is_min_of_two_target_heads_without_bootstrap_through_terminat
     q = np.asarray(gm.two_hot_inv(logits, cfg.model.num_bins, cfg.model.vmin, cfg.model.vmax)).min(0)
     expected = np.arange(6.0) + 0.99 * (1 - np.asarray(terminated)) * q
     np.testing.assert_allclose(np.asarray(td), expected, rtol=1e-5, atol=1e-6)
+    # and with no prior there is no soft penalty to log
+    assert losses.td_targets(model, params, target, z, reward, terminated, key, 0.99, 1.0)[1] is None
 
 
 @functools.partial(jax.jit, static_argnums=(0, 5, 6))
@@ -121,6 +123,31 @@ def test_target_qs_run_without_dropout(gem_term):
     again = _td_targets(model, state.params, state.target_qs, next_z, batch.reward, batch.terminated, key_td, 0.95,
                         weight)
     np.testing.assert_array_equal(np.asarray(want), np.asarray(again))
+
+
+def test_soft_penalty_metric_is_the_kl_term_the_q_s_target_subtracts(gem):
+    # value/soft_penalty: lambda / A times pi_s's log-ratio to pi_reg at the bootstrap action
+    # a' ~ pi_s(.|z') the target samples, a masked mean over the batch (float64 reference).
+    cfg, model, state = gem
+    batch = random_batch(cfg, np.random.default_rng(9))
+    mask = np.asarray(batch.mask, np.float64)
+    assert 0 < mask.sum() < mask.size  # the mean must leave the masked samples out
+    key = jax.random.PRNGKey(9)
+    _, (_, metrics) = _world_model_loss(model, state.params, state, batch, key, cfg, 0.95)
+    key_td, _ = jax.random.split(key)
+    key_pi, _ = jax.random.split(key_td)
+    k_s = jax.random.split(key_pi, len(model.q_roles))[0]
+    next_z = encode(model, state.params, batch.obs[1:])
+    mean_s, log_std_s = (np.asarray(x, np.float64) for x in dist(model, state.params, next_z, "s"))
+    mean_r, log_std_r = (np.asarray(x, np.float64) for x in dist(model, state.params, next_z, "reg"))
+    u = np.asarray(sample_action(model, *dist(model, state.params, next_z, "s"), k_s).gaussian_sample, np.float64)
+
+    def log_normal(x, m, ls):
+        return (-0.5 * ((x - m) / np.exp(ls)) ** 2 - ls - 0.5 * np.log(2 * np.pi)).sum(-1)
+
+    penalty = cfg.agent.kl_coef / A * (log_normal(u, mean_s, log_std_s) - log_normal(u, mean_r, log_std_r))
+    want = (penalty * mask).sum() / mask.sum()
+    assert float(metrics["value/soft_penalty"]) == pytest.approx(want, rel=1e-4, abs=1e-5)
 
 
 # ----------------------------------------------------------------------------- the world model loss
