@@ -79,7 +79,7 @@ def td_targets(model: WorldModel, params, target_qs, next_z, reward, terminated,
             log_reg = gm.gaussian_log_density(sample.gaussian_sample, means[j], log_stds[j])
             log_ratios.append(log_pi - log_reg)
             lams.append(kl_weight)
-            penalty = kl_weight * (log_pi - log_reg)
+            penalty = kl_weight * log_ratios[-1]
         else:
             log_ratios.append(jnp.zeros(reward.shape))
             lams.append(0.0)

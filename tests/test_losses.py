@@ -35,6 +35,11 @@ def test_regularized_td_target_matches_the_soft_bellman_formula():
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
 
 
+def log_normal(x, m, ls):
+    """float64 log-density of a diagonal Gaussian, summed over the last axis."""
+    return (-0.5 * ((x - m) / np.exp(ls)) ** 2 - ls - 0.5 * np.log(2 * np.pi)).sum(-1)
+
+
 @functools.partial(jax.jit, static_argnums=(0, 7, 8))
 def _td_targets(model, params, target_qs, next_z, reward, terminated, key, discount, weight):
     return losses.td_targets(model, params, target_qs, next_z, reward, terminated, key, discount, weight)[0]
@@ -58,9 +63,6 @@ def test_soft_td_targets_match_a_float64_reference(gem):
     mean_r, log_std_r = (np.asarray(x, np.float64) for x in dist(model, params, next_z, "reg"))
     s = sample_action(model, *dist(model, params, next_z, "s"), k_s)
     u = np.asarray(s.gaussian_sample, np.float64)
-
-    def log_normal(x, m, ls):
-        return (-0.5 * ((x - m) / np.exp(ls)) ** 2 - ls - 0.5 * np.log(2 * np.pi)).sum(-1)
 
     # The tanh Jacobian is the same for both policies at the same squashed action: it cancels.
     log_ratio = log_normal(u, mean_s, log_std_s) - log_normal(u, mean_r, log_std_r)
@@ -141,9 +143,6 @@ def test_soft_penalty_metric_is_the_kl_term_the_q_s_target_subtracts(gem):
     mean_s, log_std_s = (np.asarray(x, np.float64) for x in dist(model, state.params, next_z, "s"))
     mean_r, log_std_r = (np.asarray(x, np.float64) for x in dist(model, state.params, next_z, "reg"))
     u = np.asarray(sample_action(model, *dist(model, state.params, next_z, "s"), k_s).gaussian_sample, np.float64)
-
-    def log_normal(x, m, ls):
-        return (-0.5 * ((x - m) / np.exp(ls)) ** 2 - ls - 0.5 * np.log(2 * np.pi)).sum(-1)
 
     penalty = cfg.agent.kl_coef / A * (log_normal(u, mean_s, log_std_s) - log_normal(u, mean_r, log_std_r))
     want = (penalty * mask).sum() / mask.sum()
