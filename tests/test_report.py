@@ -144,6 +144,20 @@ def test_report_gives_the_probability_of_improvement_of_every_pair_over_common_t
     assert "Probability of improvement" not in (tmp_path / "one" / "report.md").read_text()
 
 
+def test_a_run_that_stopped_earlier_is_compared_at_its_last_evaluation_step(tmp_path):
+    # gem evaluated to 3000 steps, pompc_lr stopped after its 2000-step evaluation: the pair is
+    # scored at 2000 (gem's 60 / 80 / 100 there), not gem's 3000 against pompc_lr's 2000.
+    runs = [_write_run(tmp_path / "g", "gem", "h1hand-stand", [90, 120, 150]),
+            _write_run(tmp_path / "p", "pompc_lr", "h1hand-stand", [70, 85, 95], steps=(1000, 2000)),
+            _write_run(tmp_path / "t", "tdmpc2", "h1hand-stand", [30, 40, 50])]
+    report.report(runs, out=tmp_path / "r", echo=lambda *_: None)
+    text = (tmp_path / "r" / "report.md").read_text()
+    at_2000 = _improvement_direct([[60, 80, 100]], [[70, 85, 95]])  # 4/9, where the finals give 1
+    assert f"| gem | pompc_lr | h1hand-stand 3 / 3 at 2,000 | {at_2000:.2f} |" in text
+    assert f"| pompc_lr | tdmpc2 | h1hand-stand 3 / 3 at 2,000 | {_improvement_direct([[70, 85, 95]], [[20, 80 / 3, 100 / 3]]):.2f} |" in text
+    assert f"| gem | tdmpc2 | h1hand-stand 3 / 3 | {_improvement_direct([[90, 120, 150]], [[30, 40, 50]]):.2f} |" in text
+
+
 def test_a_single_seed_beside_several_is_reported_with_the_others_resampled(tmp_path):
     # One run dir of 1 seed beside one of 3 (another algorithm, and the same algorithm on another
     # task): scipy's bootstrap refuses a 1-score sample, so it must stay fixed, not crash the report.
@@ -254,6 +268,20 @@ def test_env_step_ticks_are_short_labels():
 
     assert [_env_steps_label(x) for x in (0, 25_000, 100_000, 125_000, 1_500_000, 2e6)] == [
         "0", "25k", "100k", "125k", "1.5M", "2M"]
+
+
+def test_published_curves_are_drawn_over_the_runs_span_only():
+    from viz import plots
+
+    steps, values = np.array([100_000, 200_000, 300_000]), np.array([10.0, 20.0, 40.0])
+    for last, want_steps, want_values in ((150_000, [100_000, 150_000], [10.0, 15.0]),
+                                          (100_192, [100_000, 100_192], [10.0, 10.0192]),
+                                          (250_000, [100_000, 200_000, 250_000], [10.0, 20.0, 30.0]),
+                                          (40_000, [100_000], [10.0]),  # before the curve starts
+                                          (500_000, [100_000, 200_000, 300_000], [10.0, 20.0, 40.0])):  # no extrapolation
+        got_steps, got_values = plots.published_span(steps, values, last)
+        np.testing.assert_array_equal(got_steps, want_steps)
+        np.testing.assert_allclose(got_values, want_values, rtol=1e-12)
 
 
 def test_runs_without_gate_rates_get_no_gate_plot(tmp_path):

@@ -82,6 +82,19 @@ def reference_color(method: str) -> str:
     return _ALGO_COLORS.get(_algo_key(method), "darkgoldenrod")
 
 
+def published_span(steps: np.ndarray, values: np.ndarray, last: int) -> tuple[np.ndarray, np.ndarray]:
+    """The part of a published curve that the runs span (curves go to 1M steps, runs often to
+    100k): its points up to ``last`` and the curve interpolated at ``last``, as the report's
+    tables read it; where the runs end before the curve starts, its first point alone, so that
+    the figure still shows where it begins."""
+    if last < steps[0]:
+        return steps[:1], values[:1]
+    if last >= steps[-1]:
+        return steps, values
+    keep = steps < last
+    return np.r_[steps[keep], last], np.r_[values[keep], np.interp(last, steps, values)]
+
+
 def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | None = None) -> Path:
     """Each run's evaluation-return IQM and 95% CI over env steps, with ``reference``'s
     published curves dashed where a task matches; written to ``path``."""
@@ -97,17 +110,15 @@ def plot_learning_curves(runs: list[Run], path: Path, reference: Reference | Non
         for task, ax in axes.items():
             key = reference_key(task, curves)
             if key is not None:
-                # The part that the runs span and the next published point (curves go to 1M steps).
                 last = max(int(r.eval_steps[-1]) for r in runs if r.task == task)
-                steps, values = curves[key]
-                keep = steps <= steps[min(np.searchsorted(steps, last), steps.size - 1)]
-                ax.plot(steps[keep], values[keep], "o--", markersize=3, linewidth=1, color=reference_color(method),
+                steps, values = published_span(*curves[key], last)
+                ax.plot(steps, values, "o--", markersize=3, linewidth=1, color=reference_color(method),
                         label=f"published {method}")
     for task, ax in axes.items():
         ax.set(title=task, xlabel="env steps", ylabel="eval return (IQM, 95% CI)")
         _label_env_steps(ax)
         # Below the axes: labels with a run's settings are longer than a panel is wide.
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2))
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.35))  # clear of the axis label
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
@@ -135,7 +146,7 @@ def plot_gate_rates(runs: list[Run], path: Path) -> Path | None:
         ax.set(title=task, xlabel="env steps", ylabel="gate pass rate (IQM over seeds)", ylim=(0, 1))
         _label_env_steps(ax)
         # Below the axes: labels with a run's settings are longer than a panel is wide.
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2))
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.35))  # clear of the axis label
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)

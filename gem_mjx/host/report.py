@@ -322,20 +322,40 @@ def probability_of_improvement(x: list[np.ndarray], y: list[np.ndarray], seed: i
 
 def improvement_table(scores: dict, labels: list[str]) -> list[str]:
     """A markdown table of P(X > Y) [95% CI] for every pair of ``labels`` (in their order) over
-    the tasks both have :func:`final_scores` on; empty with fewer than two labels."""
+    the tasks both have :func:`final_scores` on; empty with fewer than two labels. Where the two
+    scored a task at different env steps (one run stopped earlier), both are scored at the
+    earlier one, so that a pair never compares seeds at unequal training budgets."""
     lines = []
     for i, first in enumerate(labels):
         for second in labels[i + 1:]:
             tasks = sorted({t for (label, t) in scores if label == first} & {t for (label, t) in scores if label == second})
-            if not tasks:
+            xs, ys, notes = [], [], []
+            for task in tasks:
+                x, y, common = _scores_at_common_step(scores[first, task], scores[second, task])
+                if x.size and y.size:
+                    xs.append(x), ys.append(y)
+                    same = common == scores[first, task][1] == scores[second, task][1]
+                    notes.append(f"{task} {x.size} / {y.size}" + ("" if same else f" at {common:,}"))
+            if not xs:
                 continue
-            point, low, high = probability_of_improvement([scores[first, t][0] for t in tasks],
-                                                          [scores[second, t][0] for t in tasks])
-            seeds = "; ".join(f"{t} {scores[first, t][0].size} / {scores[second, t][0].size}" for t in tasks)
-            lines.append(f"| {first} | {second} | {seeds} | {point:.2f} | [{low:.2f}, {high:.2f}] |")
+            point, low, high = probability_of_improvement(xs, ys)
+            lines.append(f"| {first} | {second} | {'; '.join(notes)} | {point:.2f} | [{low:.2f}, {high:.2f}] |")
     if not lines:
         return []
     return ["| X | Y | tasks: seeds of X / Y | P(X > Y) | 95% CI |", "|---|---|---|---|---|", *lines]
+
+
+def _scores_at_common_step(x: tuple, y: tuple) -> tuple[np.ndarray, np.ndarray, int]:
+    """Two :func:`final_scores` entries of one task rescored at the earlier of their env steps
+    (each seed's last evaluation at or before it), and that step."""
+    common = min(x[1], y[1])
+    rescored = []
+    for final, step, members in (x, y):
+        if step != common:
+            final = np.concatenate([r.returns_at(common)[0] for r in members])
+            final = final[np.isfinite(final)]
+        rescored.append(final)
+    return rescored[0], rescored[1], common
 
 
 def markdown_table(rows: list[Row], published: list[str] = ()) -> str:
@@ -421,7 +441,8 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
         text += ["## Probability of improvement", "",
                  "P(X > Y): the probability that a seed of X scores above a seed of Y on a task (ties count"
                  " half), averaged over the tasks both ran (every task: the measure does not depend on a"
-                 " task's return scale), with a stratified bootstrap 95% CI; the same scores as above.", "",
+                 " task's return scale), with a stratified bootstrap 95% CI; the same scores as above, except"
+                 " where a pair's runs ended at different env steps: then both at the earlier (named).", "",
                  *improvement, ""]
     text += [
         "## Over training", "",
