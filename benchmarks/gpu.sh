@@ -11,6 +11,7 @@
 #   bash benchmarks/gpu.sh cache-restore       unpack them from .jax_cache/ (every subcommand does)
 #   bash benchmarks/gpu.sh learn-start RUNS    start training runs as detached processes
 #   bash benchmarks/gpu.sh learn-wait          wait for them; copy their results under $OUT
+#   bash benchmarks/gpu.sh learn-stop [STEP]   stop them cleanly (after their evaluation at STEP); copy
 #   bash benchmarks/gpu.sh start SUB [ARG ...]  run `gpu.sh SUB ARG ...` as a detached process
 #   bash benchmarks/gpu.sh wait [SECONDS]       wait for it; copy its logs under $OUT
 #
@@ -56,6 +57,14 @@
 # learn-wait [SECONDS] (or WAIT, default 540): wait at most that long while any run started by
 # learn-start is still training, then copy each run's metrics.jsonl, summary.json, config.yaml
 # and log (its last 4 MB) to $OUT/NAME_<file>, whatever state the run is in.
+#
+# learn-stop [STEP] [LIMIT]: stop every run of learn-start cleanly (SIGINT: it finishes its chunk,
+# checkpoints and writes summary.json) once each has logged an evaluation at env step STEP or
+# later (no STEP: at once), waiting at most LIMIT seconds (default 300) for those evaluations
+# and 120 s for the runs to exit, then copy their results as learn-wait does. STOP_RUNS="NAME
+# ..." stops those runs alone. For a run that the session's device time left no longer covers:
+# `learn-stop 75392` keeps its evaluation there. Only the training processes get the signal,
+# not a shell whose command line names them.
 #
 # cache-save packs JAX's persistent compilation cache of `gem-mjx train` (GEM_MJX_JAX_CACHE,
 # default ~/.cache/gem-mjx/jax) into $OUT/jax_cache.tgz.part-NN (15 MB pieces). On a later
@@ -141,6 +150,9 @@ cache_build() {
   done
   cache_save
 }
+
+# The training processes of learn-start (not a shell or pgrep whose command line names them).
+TRAIN_PROCESS='^[^ ]*python[0-9.]* -m gem_mjx.cli train .*run_dir=/tmp/gem_runs/'
 
 ensure_installed() {
   if compgen -G ".whl/*.whl" > /dev/null && [ ! -d /tmp/site/mujoco ]; then
@@ -264,8 +276,8 @@ wait_detached() {
 learn_wait() {
   local end
   end=$(( $(date +%s) + ${1:-${WAIT:-540}} ))
-  while [ "$(date +%s)" -lt "$end" ] && pgrep -f "gem_mjx.cli train" > /dev/null; do sleep 5; done
-  nvidia-smi --query-gpu=name --format=csv,noheader
+  while [ "$(date +%s)" -lt "$end" ] && pgrep -f "$TRAIN_PROCESS" > /dev/null; do sleep 5; done
+  nvidia-smi --query-gpu=name --format=csv,noheader 2> /dev/null
   local log name dir f
   for log in /tmp/gem_runs/*.log; do
     [ -f "$log" ] || { echo "no runs in /tmp/gem_runs"; break; }
@@ -274,7 +286,52 @@ learn_wait() {
     tail -c 4000000 "$log" > "$OUT/${name}_train.log"
     for f in metrics.jsonl summary.json config.yaml; do [ -f "$dir/$f" ] && cp "$dir/$f" "$OUT/${name}_$f"; done
   done
-  pgrep -fa "gem_mjx.cli train" | cut -c1-120 || echo "no run in progress"
+  pgrep -fa "$TRAIN_PROCESS" | cut -c1-120 || echo "no run in progress"
+}
+
+# Whether run NAME's metrics.jsonl holds an evaluation at env step STEP or later.
+evaluated_since() {
+  python3 - "/tmp/gem_runs/$1/metrics.jsonl" "$2" << 'PY'
+import json, sys
+path, step = sys.argv[1], int(sys.argv[2])
+try:
+    lines = open(path).read().splitlines()
+except OSError:
+    sys.exit(1)
+for line in lines:
+    try:
+        record = json.loads(line)
+    except ValueError:  # a line still being written
+        continue
+    if record.get("eval/return") is not None and record.get("step", -1) >= step:
+        sys.exit(0)
+sys.exit(1)
+PY
+}
+
+learn_stop() {
+  local after=${1:-} end log name names=()
+  [ -z "$after" ] || [[ "$after" =~ ^[0-9]+$ ]] || { echo "learn-stop: STEP must be a number of env steps, got '$after'" >&2; exit 2; }
+  if [ -n "${STOP_RUNS:-}" ]; then
+    read -ra names <<< "$STOP_RUNS"
+  else
+    for log in /tmp/gem_runs/*.log; do [ -f "$log" ] && names+=("$(basename "$log" .log)"); done
+  fi
+  end=$(( $(date +%s) + ${2:-300} ))
+  for name in "${names[@]}"; do
+    [ -n "$after" ] || break
+    while [ "$(date +%s)" -lt "$end" ] && ! evaluated_since "$name" "$after" \
+          && pgrep -f "${TRAIN_PROCESS}${name} " > /dev/null; do sleep 2; done
+    evaluated_since "$name" "$after" || echo "warning: $name has no evaluation at step $after or later" >&2
+  done
+  for name in "${names[@]}"; do
+    pkill -INT -f "${TRAIN_PROCESS}${name} " && echo "sent SIGINT to $name"
+  done
+  end=$(( $(date +%s) + 120 ))
+  for name in "${names[@]}"; do
+    while [ "$(date +%s)" -lt "$end" ] && pgrep -f "${TRAIN_PROCESS}${name} " > /dev/null; do sleep 2; done
+  done
+  learn_wait 0
 }
 
 command=${1:-}
@@ -289,9 +346,10 @@ case "$command" in
   run) run_logged "$@" ;;
   learn-start) learn_start "$@" ;;
   learn-wait) learn_wait "$@" ;;
+  learn-stop) learn_stop "$@" ;;
   start) start_detached "$@" ;;
   wait) wait_detached "$@" ;;
   *)
-    echo "usage: bash benchmarks/gpu.sh install | matrix NAME | env | run CMD [ARG ...] | learn-start RUNS | learn-wait [SECONDS] | start SUB [ARG ...] | wait [SECONDS] | cache-save | cache-restore | cache-build RUNS" >&2
+    echo "usage: bash benchmarks/gpu.sh install | matrix NAME | env | run CMD [ARG ...] | learn-start RUNS | learn-wait [SECONDS] | learn-stop [STEP] [LIMIT] | start SUB [ARG ...] | wait [SECONDS] | cache-save | cache-restore | cache-build RUNS" >&2
     exit 2 ;;
 esac

@@ -140,3 +140,41 @@ def test_a_shorter_save_leaves_no_stale_pieces(tmp_path):
     (cache / "small-cache").write_bytes(b"x")
     assert _gpu_sh("cache-save", OUT=str(out), GEM_MJX_JAX_CACHE=str(cache)).returncode == 0
     assert [p.name for p in out.glob("jax_cache.tgz.part-*")] == ["jax_cache.tgz.part-00"]
+
+
+@pytest.mark.slow  # compiles a tiny training job
+def test_learn_stop_waits_for_the_evaluation_then_stops_only_the_training_runs(tmp_path):
+    import shutil
+    import time
+
+    out = tmp_path / "out"
+    name = f"learn-stop-test-{os.getpid()}"  # gpu.sh's run dirs are under /tmp/gem_runs
+    spec = (f"{name}=algo=tdmpc2 preset=tiny task=cartpole-balance num_envs=2 seed_steps=100 steps=100000"
+            " log_every=100 eval_every=400 eval_episodes=1 capacity=1000 checkpoint_every=0 save_replay=false")
+    # A process whose command line names the run's training command (as a shell calling gpu.sh
+    # may): the stop must leave it alone. Python, so that a stray SIGINT would end it at once.
+    bystander = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)",
+                                  f"python3 -m gem_mjx.cli train run_dir=/tmp/gem_runs/{name} "])
+    try:
+        started = _gpu_sh("learn-start", spec, OUT=str(out), GEM_MJX_JAX_CACHE=str(tmp_path / "cache"))
+        assert started.returncode == 0, started.stderr
+        begun = time.monotonic()
+        # STOP_RUNS: this run alone (another test's run may be training beside it).
+        stopped = _gpu_sh("learn-stop", "400", "600", timeout=900, OUT=str(out), STOP_RUNS=name)
+        assert stopped.returncode == 0, stopped.stdout[-2000:] + stopped.stderr[-2000:]
+        assert f"sent SIGINT to {name}" in stopped.stdout
+        training = f"^[^ ]*python[0-9.]* -m gem_mjx.cli train .*run_dir=/tmp/gem_runs/{name} "
+        assert subprocess.run(["pgrep", "-f", training]).returncode == 1  # it exited
+        summary = json.loads((out / f"{name}_summary.json").read_text())
+        assert summary["stopped"] and 400 <= summary["steps"] < 100000, summary  # after its evaluation
+        evals = [json.loads(line) for line in (out / f"{name}_metrics.jsonl").read_text().splitlines()]
+        assert any(r.get("eval/return") is not None and r["step"] >= 400 for r in evals)
+        assert time.monotonic() - begun < 600  # it stopped once evaluated, not at its limit
+        assert bystander.poll() is None  # still running
+        bad = _gpu_sh("learn-stop", "soon", OUT=str(out), STOP_RUNS=name)
+        assert bad.returncode == 2 and "STEP must be a number of env steps, got 'soon'" in bad.stderr
+    finally:
+        bystander.kill()
+        subprocess.run(["pkill", "-INT", "-f", f"^[^ ]*python[0-9.]* -m gem_mjx.cli train .*run_dir=/tmp/gem_runs/{name} "])
+        shutil.rmtree(Path("/tmp/gem_runs") / name, ignore_errors=True)
+        Path(f"/tmp/gem_runs/{name}.log").unlink(missing_ok=True)
