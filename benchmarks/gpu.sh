@@ -142,7 +142,7 @@ cache_build() {
     [ -s "/tmp/gem_runs/$name/metrics.jsonl" ] && echo "$name compiled" || { echo "$name: no chunk logged:"; tail -5 "/tmp/gem_runs/$name.log"; }
   done
   # Only these runs' Python processes (another job may be training beside them).
-  for run in "${runs[@]}"; do pkill -INT -f "^[^ ]*python[0-9.]* -m gem_mjx.cli train .*run_dir=/tmp/gem_runs/${run%%=*} "; done
+  for run in "${runs[@]}"; do pkill -INT -f "${TRAIN_PROCESS}${run%%=*} "; done
   end=$(( $(date +%s) + 120 ))
   for run in "${runs[@]}"; do
     while [ "$(date +%s)" -lt "$end" ] && pgrep -f "run_dir=/tmp/gem_runs/${run%%=*} " > /dev/null; do sleep 2; done
@@ -196,7 +196,7 @@ matrix() {
     learn_wait "$RUNS_FIRST" > /dev/null
     # One still training finishes its chunk and checkpoints. Only the Python processes: a
     # DEADLINE's timeout would pass the signal on, and a second SIGINT aborts a run.
-    pkill -INT -f "^[^ ]*python[0-9.]* -m gem_mjx.cli train"
+    pkill -INT -f "$TRAIN_PROCESS"
     learn_wait 180 | tee -a "$log"
   fi
   while IFS='|' read -r label envs args; do
@@ -318,12 +318,13 @@ learn_stop() {
     for log in /tmp/gem_runs/*.log; do [ -f "$log" ] && names+=("$(basename "$log" .log)"); done
   fi
   end=$(( $(date +%s) + ${2:-300} ))
-  for name in "${names[@]}"; do
-    [ -n "$after" ] || break
-    while [ "$(date +%s)" -lt "$end" ] && ! evaluated_since "$name" "$after" \
-          && pgrep -f "${TRAIN_PROCESS}${name} " > /dev/null; do sleep 2; done
-    evaluated_since "$name" "$after" || echo "warning: $name has no evaluation at step $after or later" >&2
-  done
+  if [ -n "$after" ]; then
+    for name in "${names[@]}"; do
+      while [ "$(date +%s)" -lt "$end" ] && ! evaluated_since "$name" "$after" \
+            && pgrep -f "${TRAIN_PROCESS}${name} " > /dev/null; do sleep 2; done
+      evaluated_since "$name" "$after" || echo "warning: $name has no evaluation at step $after or later" >&2
+    done
+  fi
   for name in "${names[@]}"; do
     pkill -INT -f "${TRAIN_PROCESS}${name} " && echo "sent SIGINT to $name"
   done

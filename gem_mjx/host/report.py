@@ -278,12 +278,18 @@ def final_scores(runs: list[Run], at: int | None = None) -> dict[tuple[str, str]
         groups.setdefault((run.label, run.task), []).append(run)
     scores = {}
     for key, members in sorted(groups.items()):
-        scored = [r.returns_at(at) for r in members]
-        final = np.concatenate([returns for returns, _ in scored])
-        final = final[np.isfinite(final)]
+        final, step = pooled_returns_at(members, at)
         if final.size:
-            scores[key] = (final, min(used for _, used in scored), members)
+            scores[key] = (final, step, members)
     return scores
+
+
+def pooled_returns_at(members: list[Run], at: int | None) -> tuple[np.ndarray, int]:
+    """The finite returns of every seed of ``members`` at its last evaluation at or before
+    ``at`` (None: its last), pooled, and the earliest env step among the run dirs' latest."""
+    scored = [r.returns_at(at) for r in members]
+    final = np.concatenate([returns for returns, _ in scored])
+    return final[np.isfinite(final)], min(used for _, used in scored)
 
 
 def summarize(scores: dict, exclude: tuple[str, ...] = ("reach",)) -> tuple[list[Row], list[Row]]:
@@ -349,12 +355,7 @@ def _scores_at_common_step(x: tuple, y: tuple) -> tuple[np.ndarray, np.ndarray, 
     """Two :func:`final_scores` entries of one task rescored at the earlier of their env steps
     (each seed's last evaluation at or before it), and that step."""
     common = min(x[1], y[1])
-    rescored = []
-    for final, step, members in (x, y):
-        if step != common:
-            final = np.concatenate([r.returns_at(common)[0] for r in members])
-            final = final[np.isfinite(final)]
-        rescored.append(final)
+    rescored = [final if step == common else pooled_returns_at(members, common)[0] for final, step, members in (x, y)]
     return rescored[0], rescored[1], common
 
 
