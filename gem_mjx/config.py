@@ -67,6 +67,9 @@ class ModelConfig:
     # a plan at an action bound to pi_reg grow without limit (the h1hand-stand divergence).
     log_std_min: float = -3.0
     log_std_max: float = 1.0
+    # pi_s's own floor in place of log_std_min (None: the shared one). pi_s is the one policy
+    # not distilled from the plans, so its width can be set apart from pi_reg's and pi_bc's.
+    pi_s_log_std_min: float | None = None
     # "bfloat16": matmuls in bf16 (float32 parameters and accumulation, float32 everywhere else).
     # Not the default: bf16 Q values flip 16% of the bc gate's and 9% of the reg gate's
     # decisions (benchmarks/gate_precision.py), and the reg gate's temperature on h1hand is
@@ -741,6 +744,11 @@ def _validate_agent(cfg: Config) -> None:
         raise ConfigError(
             "the policies' log-std range must satisfy min < max: model.log_std_min/max are"
             f" {cfg.model.log_std_min}/{cfg.model.log_std_max}, agent.reanalyze_log_std_min/max {low}/{high}"
+        )
+    pi_s_low = cfg.model.pi_s_log_std_min
+    if pi_s_low is not None and not pi_s_low < cfg.model.log_std_max:
+        raise ConfigError(
+            f"model.pi_s_log_std_min must be below model.log_std_max={cfg.model.log_std_max} (or none), got {pi_s_low}"
         )
     if g.n_bc <= 0 or g.n_reg <= 0:
         raise ConfigError(f"gating.n_bc and gating.n_reg must be positive, got {g.n_bc} and {g.n_reg}")

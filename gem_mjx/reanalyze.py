@@ -55,10 +55,12 @@ def reanalyze(state: AgentState, replay: ReplayState, batch: Batch, key, model: 
 
 def exploring_model(model: WorldModel, cfg: Config) -> WorldModel:
     """The model whose policies plan in reanalyze: their log std mapped into
-    ``agent.reanalyze_log_std_min/max`` where set (BMPC), else the model itself."""
+    ``agent.reanalyze_log_std_min/max`` where set (BMPC), else the model itself. The
+    reanalyze range replaces pi_s's own floor too (``model.pi_s_log_std_min``)."""
     a = cfg.agent
     if a.reanalyze_log_std_min is None and a.reanalyze_log_std_max is None:
         return model
     low = model.cfg.log_std_min if a.reanalyze_log_std_min is None else a.reanalyze_log_std_min
     high = model.cfg.log_std_max if a.reanalyze_log_std_max is None else a.reanalyze_log_std_max
-    return dataclasses.replace(model, cfg=dataclasses.replace(model.cfg, log_std_min=low, log_std_max=high))
+    return dataclasses.replace(model, cfg=dataclasses.replace(model.cfg, log_std_min=low, log_std_max=high,
+                                                                  pi_s_log_std_min=None))

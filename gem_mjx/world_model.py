@@ -89,9 +89,12 @@ class WorldModelNetwork(nn.Module):
         return heads + ((self.termination_head(z),) if self.termination else ())
 
 
-def split_policy_output(out, c: ModelConfig):
+def split_policy_output(out, c: ModelConfig, log_std_min=None):
+    """(mean, log_std) of a policy output; ``log_std_min`` (default ``c.log_std_min``) may be an
+    array that broadcasts against the log std, one floor per stacked policy."""
     mean, raw_log_std = jnp.split(out, 2, axis=-1)
-    return mean, gm.log_std_bounded(raw_log_std, c.log_std_min, c.log_std_max)
+    low = c.log_std_min if log_std_min is None else log_std_min
+    return mean, gm.log_std_bounded(raw_log_std, low, c.log_std_max)
 
 
 @struct.dataclass
@@ -174,6 +177,7 @@ class WorldModel:
         chosen inside a vmap). Only the chosen policies run (their parameters are gathered).
         """
         members = _part(params, "policies")
+        index = None
         if roles is None:
             size = len(self.policy_roles)
         else:
@@ -181,7 +185,16 @@ class WorldModel:
             members = jax.tree.map(lambda x: x[index], members)
             size = index.shape[0]
         out = policy_ensemble(self.cfg, size, self.action_dim).apply({"params": {"members": members}}, z)
-        return split_policy_output(out, self.cfg)
+        return split_policy_output(out, self.cfg, self._log_std_floors(index, out.ndim))
+
+    def _log_std_floors(self, index, ndim: int):
+        """Each chosen policy's log-std floor, float[size, 1, ...] (None: one shared floor)."""
+        c = self.cfg
+        if c.pi_s_log_std_min is None or "s" not in self.policy_roles:
+            return None
+        floors = jnp.array([c.pi_s_log_std_min if r == "s" else c.log_std_min for r in self.policy_roles])
+        floors = floors if index is None else floors[index]
+        return floors.reshape(floors.shape + (1,) * (ndim - 1))
 
     def sample_pi(self, params, z, key, role: str = "s") -> PolicySample:
         """Reparameterized sample of one policy (default pi_s, TD-MPC2's prior)."""

@@ -187,3 +187,29 @@ def test_termination_head_is_on_for_tasks_that_can_end_early():
     assert not agent.model_for(load(["model.termination=false"]), 5, 3, can_terminate=True).termination
     params = jax.eval_shape(agent.model_for(cfg, 5, 3, can_terminate=True).init, jax.random.PRNGKey(0))
     assert "termination_head" in params
+
+
+def test_pi_s_log_std_floor_applies_to_pi_s_alone():
+    base = load(["algo=gem", "preset=cpu"])
+    floored = load(["algo=gem", "preset=cpu", "model.pi_s_log_std_min=0.0"])
+    shared, own = (agent.model_for(c, 5, 3, can_terminate=False) for c in (base, floored))
+    assert own.policy_roles == ("s", "reg", "bc")
+    params = shared.init(jax.random.PRNGKey(0))
+    z = jax.random.normal(jax.random.PRNGKey(1), (64, base.model.latent_dim)) * 30.0  # drives tanh to both ends
+    mean_shared, log_std_shared = shared.pi(params, z)
+    mean_own, log_std_own = own.pi(params, z)
+    np.testing.assert_array_equal(mean_own, mean_shared)
+    s, reg, bc = (own.policy_index(r) for r in ("s", "reg", "bc"))
+    np.testing.assert_array_equal(log_std_own[reg], log_std_shared[reg])
+    np.testing.assert_array_equal(log_std_own[bc], log_std_shared[bc])
+    # pi_s: the same raw output mapped into [0, 1] instead of [-3, 1].
+    raw = np.arctanh(np.clip(2.0 * (np.asarray(log_std_shared[s], np.float64) + 3.0) / 4.0 - 1.0, -1 + 1e-6, 1 - 1e-6))
+    expected = 0.0 + 0.5 * (1.0 - 0.0) * (np.tanh(raw) + 1.0)
+    np.testing.assert_allclose(log_std_own[s], expected, atol=2e-5)
+    assert float(jnp.min(log_std_own[s])) >= 0.0 and float(jnp.min(log_std_shared[s])) < 0.0
+    # A traced role index (the acting branch inside a vmap) gathers the same floors.
+    picked = jax.jit(lambda i: own.pi(params, z, i)[1])(jnp.array([s, bc]))
+    np.testing.assert_allclose(picked[0], log_std_own[s], atol=1e-6)
+    np.testing.assert_allclose(picked[1], log_std_own[bc], atol=1e-6)
+    with pytest.raises(config_lib.ConfigError, match="pi_s_log_std_min"):
+        config_lib.validate(load(["algo=gem", "model.pi_s_log_std_min=1.5"]))
