@@ -14,7 +14,7 @@
 Errors in arguments print one line ``gem-mjx: error: ...`` and exit with status 2; ``train``
 exits with 1 when a checkpoint cannot be written and 3 when every seed froze. This module
 owns the command line only (parsing, dispatch, tables, the compilation cache); each command's
-work is in ``gem_mjx.host`` (train, bench, report) or ``viz`` (record), imported when it runs.
+work is in ``gem_mjx.host`` (train, bench, report, record), imported when it runs.
 """
 
 from __future__ import annotations
@@ -121,18 +121,18 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_record(args) -> int:
-    from viz import record
+    from gem_mjx.host import recording
 
     dirs, options = _split_items(args.items, {"episodes": int, "seed": int, "out": str}, "record",
                                  "episodes=N, seed=I, out=FILE.rrd")
     if args.from_npz:
         if dirs or set(options) - {"out"}:
             raise ConfigError("--from-npz takes only out=FILE.rrd")
-        record.from_npz(args.from_npz, options.get("out"))
+        recording.from_npz(args.from_npz, options.get("out"))
         return 0
     if len(dirs) != 1:
         raise ConfigError(f"record needs exactly one RUN_DIR (or --from-npz FILE.npz), got {len(dirs)}")
-    record.record_run(dirs[0], **options)
+    recording.record_run(dirs[0], **options)
     return 0
 
 

@@ -269,13 +269,13 @@ def test_record_plays_the_latest_checkpoint_of_each_seed(runs, tmp_path):
     import jax
 
     from gem_mjx import train
-    from viz import record
+    from gem_mjx.host import recording
 
     run_dir = tmp_path / "rec"
     shutil.copytree(runs["through"], run_dir)
     last = checkpoint.steps_on_disk(run_dir)[-1]
     messages = []
-    path = record.record_run(run_dir, episodes=1, seed=1, echo=messages.append)
+    path = recording.record_run(run_dir, episodes=1, seed=1, echo=messages.append)
     assert any(f"seed 1: checkpoint step {last}" in m for m in messages), messages
     assert path.stat().st_size > 1000
     cfg = config.load_file(run_dir / "config.yaml")
@@ -283,7 +283,7 @@ def test_record_plays_the_latest_checkpoint_of_each_seed(runs, tmp_path):
     for seed in (0, 1):
         one = config.apply_mapping(cfg, {"train": {"seeds": 1, "seed": seed, "devices": 1}})
         trainer = train.make_train(one, train.make_env(one))
-        carry, label = record._agent(trainer, run_dir, seed)
+        carry, label = recording.load_agent(trainer, run_dir, seed)
         assert label == f"checkpoint step {last}"
         params[seed] = carry.seeds.agent.params
         fresh = trainer.init(seed).seeds.agent.params

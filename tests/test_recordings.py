@@ -14,7 +14,8 @@ rr = pytest.importorskip("rerun")  # the viz extra (the test extra installs it)
 import envs  # noqa: E402
 from gem_mjx import cli, config  # noqa: E402
 from gem_mjx.host import loop, run_dir as run_dir_lib  # noqa: E402
-from viz import record, rerun_log, rollout as rollout_lib  # noqa: E402
+from gem_mjx.host import recording  # noqa: E402
+from viz import record, rerun_log  # noqa: E402
 
 # Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
 pytestmark = pytest.mark.slow
@@ -57,7 +58,7 @@ def humanoid_run(tmp_path_factory):
                for s in (100, 200, 300) for seed in (3, 4)]
     (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     messages = []
-    path = record.record_run(run_dir, episodes=2, seed=4, echo=messages.append)
+    path = recording.record_run(run_dir, episodes=2, seed=4, echo=messages.append)
     return {"run_dir": run_dir, "rrd": path, "records": records, "messages": messages, "cfg": cfg}
 
 
@@ -87,7 +88,7 @@ def test_reward_and_plan_series_have_one_row_per_step_with_the_logged_values(hum
     trainer = train.make_train(one, train.make_env(one))
     import jax
 
-    rollout = rollout_lib.record_rollout(trainer, trainer.init(4), 0, 2, jax.random.PRNGKey(24_000), "test")
+    rollout = recording.record_rollout(trainer, trainer.init(4), 0, 2, jax.random.PRNGKey(24_000), "test")
     path = rerun_log.write_recording(tmp_path / "r.rrd", rollout, trainer.env.mj_model)
     entities = read_rrd(path)
     for e in range(2):
@@ -122,7 +123,7 @@ def test_npz_then_convert_gives_the_same_recording(humanoid_run, tmp_path, monke
     run_dir = humanoid_run["run_dir"]
     monkeypatch.setattr(record, "rerun_available", lambda: False)  # as on the GPU machine
     messages = []
-    npz = record.record_run(run_dir, episodes=2, seed=4, out=tmp_path / "gpu.rrd", echo=messages.append)
+    npz = recording.record_run(run_dir, episodes=2, seed=4, out=tmp_path / "gpu.rrd", echo=messages.append)
     assert npz == tmp_path / "gpu.npz" and npz.exists() and not (tmp_path / "gpu.rrd").exists()
     assert any(f"gem-mjx record --from-npz {npz}" in m for m in messages)
     monkeypatch.undo()

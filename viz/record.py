@@ -1,23 +1,19 @@
-"""``gem-mjx record``: evaluation episodes of a run's agent as a Rerun recording.
+"""A rollout written as a Rerun recording (``.rrd``), or as an ``.npz`` where rerun is missing.
 
-One code path for both outputs: the episodes are played on device into arrays
-(:mod:`viz.rollout`); with rerun-sdk installed they become a ``.rrd`` right away
+One code path for both outputs: the host plays the episodes into a :class:`viz.rollout.Rollout`
+of numpy arrays (:mod:`gem_mjx.host.recording`, for ``gem-mjx record`` and ``logging.record``)
+and calls :func:`write` with it, the run's ``metrics.jsonl`` records, the names of the curves
+to draw and the MuJoCo model. With rerun-sdk installed that becomes a ``.rrd`` right away
 (:mod:`viz.rerun_log`), without it an ``.npz`` that ``gem-mjx record --from-npz FILE.npz``
-turns into the same ``.rrd`` on any machine with the ``viz`` extra. The train loop calls
-:func:`write` for ``logging.record``. rerun is imported only when a ``.rrd`` is written, so
-this module imports without rerun-sdk.
+turns into the same ``.rrd`` on any machine with the ``viz`` extra. rerun is imported only
+when a ``.rrd`` is written, so this module imports without rerun-sdk.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Iterable
 
-import jax
-
-from gem_mjx import config as config_lib
-from gem_mjx import metrics
-from gem_mjx.config import ConfigError
-from gem_mjx.host.run_dir import read_metrics
 from viz import rollout as rollout_lib
 
 
@@ -34,8 +30,21 @@ def recording_id(rollout) -> str:
     return f"gem-mjx/{rollout.algo}/{rollout.task}/{rollout.label}"
 
 
-def write(rollout, out: Path, training: list[dict] | None, echo=print, mj_model=None) -> Path:
-    """``out`` as ``.rrd`` if rerun is installed, else the arrays as ``out`` with ``.npz``."""
+def write(rollout, out: Path, training: list[dict] | None, mj_model, training_metrics: Iterable[str],
+          echo=print) -> Path:
+    """``out`` as ``.rrd`` if rerun is installed, else the arrays as ``out`` with ``.npz``.
+
+    Args:
+      rollout: the episodes (:class:`viz.rollout.Rollout`).
+      out: the ``.rrd`` path (its ``.npz`` sibling without rerun).
+      training: ``metrics.jsonl`` records (dicts with ``step`` and ``seed``), or None.
+      mj_model: the MuJoCo model the rollout was played in (only read for a ``.rrd``).
+      training_metrics: which keys of ``training`` become curves in the ``.rrd``.
+      echo: where the one-line message goes.
+
+    Returns:
+      the path written.
+    """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not rerun_available():
@@ -45,68 +54,7 @@ def write(rollout, out: Path, training: list[dict] | None, echo=print, mj_model=
         return npz
     from viz import rerun_log
 
-    if mj_model is None:
-        mj_model = _env_for(rollout).mj_model
     path = rerun_log.write_recording(out.with_suffix(".rrd"), rollout, mj_model, training,
-                                     recording_id=recording_id(rollout), training_metrics=metrics.names(recorded=True))
+                                     recording_id=recording_id(rollout), training_metrics=training_metrics)
     echo(f"wrote {path} (open it with: rerun {path})")
     return path
-
-
-def _env_for(rollout):
-    import envs
-
-    return envs.make(rollout.task, **rollout.env_overrides)
-
-
-def from_npz(npz: str | Path, out: str | Path | None = None, echo=print) -> Path:
-    if not rerun_available():
-        raise ConfigError("converting an .npz needs rerun-sdk: pip install 'gem-mjx[viz]'")
-    rollout, training = rollout_lib.load_npz(npz)
-    return write(rollout, Path(out) if out else Path(npz).with_suffix(".rrd"), training, echo)
-
-
-def record_run(run_dir: str | Path, episodes: int = 1, seed: int | None = None, out: str | Path | None = None,
-               echo=print) -> Path:
-    """Play ``episodes`` evaluation episodes of seed ``seed`` (default: the run's first) of
-    the run in ``run_dir`` and write them, with the run's training curves, as a recording."""
-    from gem_mjx import train as train_lib
-
-    run_dir = Path(run_dir)
-    if not (run_dir / "config.yaml").is_file():
-        raise ConfigError(f"{run_dir} is not a run dir (no config.yaml)")
-    if episodes <= 0:
-        raise ConfigError(f"episodes must be a positive integer, got {episodes}")
-    cfg = config_lib.load_file(run_dir / "config.yaml")
-    seeds = range(cfg.train.seed, cfg.train.seed + cfg.train.seeds)
-    seed = cfg.train.seed if seed is None else seed
-    if seed not in seeds:
-        raise ConfigError(f"seed {seed} is not in this run; its seeds are {seeds.start}..{seeds.stop - 1}")
-    one = config_lib.apply_mapping(cfg, {"train": {"seeds": 1, "seed": seed, "devices": 1}}, source="record")
-    trainer = train_lib.make_train(one, train_lib.make_env(one))
-    carry, label = _agent(trainer, run_dir, seed)
-    echo(f"recording {episodes} evaluation episode(s) of seed {seed}: {label}")
-    rollout = rollout_lib.record_rollout(trainer, carry, 0, episodes, jax.random.PRNGKey(seed + 20_000), label)
-    out = Path(out) if out else run_dir / "recordings" / f"seed{seed}.rrd"
-    return write(rollout, out, read_metrics(run_dir), echo, trainer.env.mj_model)
-
-
-def _agent(trainer, run_dir: Path, seed: int):
-    """The agent of ``seed`` from the run's latest checkpoint, or a fresh one, labeled so."""
-    from gem_mjx import train as train_lib
-    from gem_mjx.host import checkpoint as checkpoint_lib
-
-    steps = checkpoint_lib.steps_on_disk(run_dir)
-    if not steps:
-        return trainer.init(seed), f"untrained agent (no checkpoint in {run_dir})"
-    # Restore the whole sweep as saved (its shapes), then take this seed out of it.
-    cfg = config_lib.load_file(run_dir / "config.yaml")
-    cfg = config_lib.apply_mapping(cfg, {"train": {"devices": 1}, "checkpoint": {"save_replay": False}}, source="record")
-    sweep = train_lib.make_train(cfg, train_lib.make_env(cfg))
-    saved = checkpoint_lib.Checkpoints(run_dir, sweep, cfg.checkpoint.keep, save_replay=False)
-    carry, _ = saved.restore(steps[-1], fresh_replay=lambda: None)
-    saved.close()
-    index = seed - cfg.train.seed
-    one = trainer.init(seed)
-    played = jax.tree.map(lambda x: x[index:index + 1], carry.seeds.replace(replay=None))
-    return one.replace(seeds=played.replace(replay=one.seeds.replay)), f"checkpoint step {steps[-1]}"

@@ -1,11 +1,11 @@
-"""Evaluation episodes recorded as arrays, on device, for recordings (:mod:`viz.record`).
+"""Evaluation episodes as host arrays (:class:`Rollout`), the data every recording is made of.
 
-``make_recorder(trainer, episodes)`` returns a jitted ``record(seed_carry, key)`` that plays
-``episodes`` evaluation episodes of one seed's agent (planning in eval mode, no auto-reset:
-an env that is done keeps its last state) and returns per step the bodies' world poses, the
-reward and each ``reward/<term>``, and what the planner chose. :func:`save_npz` /
-:func:`load_npz` store that with what is needed to rebuild the model anywhere (task name and
-env overrides), so that a machine without rerun (the GPU one) can record and another convert.
+The host plays them (:func:`gem_mjx.host.recording.record_rollout`: one seed's agent planning
+in eval mode, no auto-reset, an env that is done keeps its last state) and hands over per step
+the bodies' world poses, the reward and each ``reward/<term>``, and what the planner chose.
+:func:`save_npz` / :func:`load_npz` store that with what is needed to rebuild the model
+anywhere (task name and env overrides), so that a machine without rerun (the GPU one) can
+record and another convert. Numpy only: no JAX, nothing from ``gem_mjx``.
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ import dataclasses
 import json
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from gem_mjx import evaluation
-
 FORMAT = "gem-mjx rollout v1"
+
+
+class RolloutFileError(ValueError):
+    """A file is not a rollout ``.npz`` of this version. The message is one line."""
 
 
 @dataclasses.dataclass
@@ -61,41 +61,6 @@ class Rollout:
         return float(np.sum(self.reward[:, e] * self.alive[1:, e]))
 
 
-def make_recorder(trainer, episodes: int):
-    """A jitted ``record(seed_carry, key) -> dict of arrays`` for one seed (unbatched carry):
-    the evaluation episodes of :func:`gem_mjx.evaluation.unroll`, with each step's body poses
-    and what the planner chose."""
-    env, cfg, model = trainer.env, trainer.cfg, trainer.model
-
-    def observe(state, stepped, plan):
-        return {"frame": (state.data.xpos, state.data.xquat), "terms": stepped.metrics, "selected": plan.selected,
-                "branch_values": plan.branch_values, "first_action_means": plan.branch_means[:, :, 0]}
-
-    def record(seed_carry, key):
-        first, out = evaluation.unroll(env, seed_carry.agent, key, episodes, model, cfg, trainer.discount, observe)
-        out["xpos"] = jnp.concatenate([first.data.xpos[None], out["frame"][0]])
-        out["xquat"] = jnp.concatenate([first.data.xquat[None], out["frame"][1]])
-        out["alive"] = jnp.concatenate([jnp.ones((1, episodes), bool), out["alive"]])
-        del out["frame"]
-        return out
-
-    return jax.jit(record)
-
-
-def record_rollout(trainer, carry, seed_index: int, episodes: int, key, label: str, recorder=None) -> Rollout:
-    """Play ``episodes`` evaluation episodes of seed ``seed_index`` of ``carry``; to host."""
-    seed_carry = jax.tree.map(lambda x: x[seed_index], carry.seeds)
-    recorder = recorder or make_recorder(trainer, episodes)
-    out = jax.device_get(recorder(seed_carry, key))
-    cfg = trainer.cfg
-    overrides = {k: v for k, v in (("episode_length", cfg.env.episode_length),
-                                   ("action_repeat", cfg.env.action_repeat)) if v is not None}
-    return Rollout(task=cfg.env.task, env_overrides=overrides, dt=float(trainer.env.dt), algo=cfg.train.algo,
-                   label=label, xpos=out["xpos"], xquat=out["xquat"], alive=out["alive"], reward=out["reward"],
-                   terms=dict(out["terms"]), selected=out["selected"], branch_values=out["branch_values"],
-                   first_action_means=out["first_action_means"])
-
-
 def save_npz(rollout: Rollout, path: str | Path, training: list[dict] | None = None) -> Path:
     """Rollout arrays, and optionally the run's ``metrics.jsonl`` records, in one ``.npz``."""
     path = Path(path)
@@ -111,16 +76,16 @@ def save_npz(rollout: Rollout, path: str | Path, training: list[dict] | None = N
 
 
 def load_npz(path: str | Path) -> tuple[Rollout, list[dict]]:
-    from gem_mjx.config import ConfigError
-
+    """The rollout and the ``metrics.jsonl`` records saved by :func:`save_npz`; a
+    :class:`RolloutFileError` if ``path`` is not such a file."""
     path = Path(path)
     try:
         data = np.load(path, allow_pickle=False)
         meta = json.loads(str(data["meta"]))
     except (OSError, ValueError, KeyError) as err:
-        raise ConfigError(f"{path} is not a gem-mjx rollout .npz ({err})") from None
+        raise RolloutFileError(f"{path} is not a gem-mjx rollout .npz ({err})") from None
     if meta.get("format") != FORMAT:
-        raise ConfigError(f"{path} has format {meta.get('format')!r}; this version reads {FORMAT!r}")
+        raise RolloutFileError(f"{path} has format {meta.get('format')!r}; this version reads {FORMAT!r}")
     rollout = Rollout(task=meta["task"], env_overrides=meta["env_overrides"], dt=meta["dt"], algo=meta["algo"],
                       label=meta["label"], xpos=data["xpos"], xquat=data["xquat"], alive=data["alive"],
                       reward=data["reward"], terms={k: data[f"term:{k}"] for k in meta["terms"]},

@@ -12,7 +12,9 @@ pure, jitted functions; this subpackage owns everything that runs on the host ar
                  progress, Ctrl-C
     bench        ``gem-mjx bench``: steady-state throughput measurements
     report       ``gem-mjx report``: IQM tables with bootstrap CIs from run dirs
+    recording    ``gem-mjx record`` and ``logging.record``: a run's agent from its checkpoint,
+                 evaluation episodes played into arrays, handed to ``viz``
 
-Nothing here imports matplotlib or rerun: plots and recordings are ``viz/``'s, imported
-lazily where a command needs them.
+Nothing here imports matplotlib or rerun: plots and recordings are drawn and written by
+``viz/``, which gets plain data (arrays, records, series) and imports nothing from ``gem_mjx``.
 """

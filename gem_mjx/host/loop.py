@@ -328,16 +328,15 @@ class _Job:
 
     def record_evaluation(self) -> None:
         """record=true: one evaluation episode of the first seed, with the curves so far."""
-        from viz import record as record_lib
-        from viz import rollout as rollout_lib
+        from gem_mjx.host import recording
 
         cfg, step = self.cfg, self.step
-        self.recorder = self.recorder or rollout_lib.make_recorder(self.trainer, 1)
-        rollout = rollout_lib.record_rollout(self.trainer, self.carry, 0, 1,
-                                             jax.random.PRNGKey(cfg.train.seed + 30_000 + step),
-                                             f"seed {cfg.train.seed} at step {step}", self.recorder)
-        record_lib.write(rollout, self.run_dir / "recordings" / f"eval_step{step:09d}.rrd",
-                         run_dir_lib.read_metrics(self.run_dir), self.echo, self.trainer.env.mj_model)
+        self.recorder = self.recorder or recording.make_recorder(self.trainer, 1)
+        rollout = recording.record_rollout(self.trainer, self.carry, 0, 1,
+                                           jax.random.PRNGKey(cfg.train.seed + 30_000 + step),
+                                           f"seed {cfg.train.seed} at step {step}", self.recorder)
+        recording.write(rollout, self.run_dir / "recordings" / f"eval_step{step:09d}.rrd",
+                        run_dir_lib.read_metrics(self.run_dir), self.echo, self.trainer.env.mj_model)
 
     def report_rate_once(self, index: int, first_index: int, previous: int, chunk_s: float, wall: float) -> None:
         """The steady-state rate and total time, once: from a chunk of learning steps only (not

@@ -8,7 +8,7 @@
     RUN_DIR/summary.json     per seed its last evaluation return and whether it froze; whether
                              the job stopped because every seed froze
     RUN_DIR/checkpoints/     see :mod:`gem_mjx.host.checkpoint`
-    RUN_DIR/recordings/      see :mod:`viz.record`
+    RUN_DIR/recordings/      see :mod:`gem_mjx.host.recording`
 
 This module is the one writer (:class:`MetricsLog`) and the one reader (:func:`read_metrics`)
 of ``metrics.jsonl``: the train loop, ``gem-mjx report`` and the recordings all go through it.
