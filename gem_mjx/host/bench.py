@@ -84,43 +84,16 @@ def bench_env(task: str, num_envs: int, steps: int = 100, repeats: int = 5, seed
         if value <= 0:
             raise ConfigError(f"{name} must be a positive integer, got {value}")
     env = envs.make(task, **task_overrides)
-    if autoreset:
-        batched = envs.wrap_for_training(env, num_envs)
-    else:
-        from envs.wrappers import EpisodeWrapper, VmapWrapper
-
-        batched = VmapWrapper(EpisodeWrapper(env), num_envs)
-    action_size = env.action_size
-
-    def rollout(state, key):
-        def body(carry, _):
-            state, key = carry
-            key, action_key = jax.random.split(key)
-            action = jax.random.uniform(action_key, (num_envs, action_size), minval=-1.0, maxval=1.0)
-            state = batched.step(state, action)
-            return (state, key), jnp.all(jnp.isfinite(state.obs))
-
-        (state, key), finite = jax.lax.scan(body, (state, key), None, length=steps)
-        return state, key, jnp.all(finite)
-
+    batched = _batched_env(env, num_envs, autoreset)
     key = jax.random.PRNGKey(seed)
     key, reset_key = jax.random.split(key)
     state = jax.device_put(jax.jit(batched.reset)(reset_key))
     key = jax.device_put(key)
     start = time.perf_counter()
+    rollout = _random_rollout(batched, num_envs, env.action_size, steps)
     compiled = jax.jit(rollout, donate_argnums=(0,)).lower(state, key).compile()
     compile_s = time.perf_counter() - start
-
-    state, key, finite = compiled(state, key)  # warm-up
-    jax.block_until_ready(state)
-    all_finite = bool(finite)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        state, key, finite = compiled(state, key)
-        jax.block_until_ready((state, finite))
-        times.append(time.perf_counter() - start)
-        all_finite &= bool(finite)
+    times, all_finite = _time_rollouts(compiled, state, key, repeats)
     seconds = statistics.median(times)
     env_steps_per_s = num_envs * steps / seconds
     return EnvBenchResult(
@@ -137,6 +110,49 @@ def bench_env(task: str, num_envs: int, steps: int = 100, repeats: int = 5, seed
         finite=all_finite,
         autoreset=autoreset,
     )
+
+
+def _batched_env(env, num_envs: int, autoreset: bool):
+    """``num_envs`` copies of ``env``: the training wrapper, or without its auto-reset."""
+    if autoreset:
+        return envs.wrap_for_training(env, num_envs)
+    from envs.wrappers import EpisodeWrapper, VmapWrapper
+
+    return VmapWrapper(EpisodeWrapper(env), num_envs)
+
+
+def _random_rollout(batched, num_envs: int, action_size: int, steps: int):
+    """``rollout(state, key) -> (state, key, all observations finite)``: ``steps`` batched
+    steps with uniform random actions, one ``lax.scan``."""
+
+    def rollout(state, key):
+        def body(carry, _):
+            state, key = carry
+            key, action_key = jax.random.split(key)
+            action = jax.random.uniform(action_key, (num_envs, action_size), minval=-1.0, maxval=1.0)
+            state = batched.step(state, action)
+            return (state, key), jnp.all(jnp.isfinite(state.obs))
+
+        (state, key), finite = jax.lax.scan(body, (state, key), None, length=steps)
+        return state, key, jnp.all(finite)
+
+    return rollout
+
+
+def _time_rollouts(compiled, state, key, repeats: int) -> tuple[list[float], bool]:
+    """One warm-up call, then the wall times of ``repeats`` calls (each blocked on) and
+    whether every call stayed finite."""
+    state, key, finite = compiled(state, key)  # warm-up
+    jax.block_until_ready(state)
+    all_finite = bool(finite)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        state, key, finite = compiled(state, key)
+        jax.block_until_ready((state, finite))
+        times.append(time.perf_counter() - start)
+        all_finite &= bool(finite)
+    return times, all_finite
 
 
 @dataclasses.dataclass(frozen=True)
