@@ -465,13 +465,32 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     methods = [m for m in curves_ref if any(m in r.published for r in per_task)]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    curves, gates = _draw_figures(runs, curves_ref, out)
+    excluded = ", ".join(exclude) if exclude else "none"
+    text = _results_text(runs, per_task, aggregate, methods, at, excluded, source, reference)
+    improvement = improvement_table(scores, list(dict.fromkeys(r.label for r in runs)))
+    text += _improvement_text(improvement)
+    text += _training_text(runs, curves_ref, curves, gates)
+    (out / "report.md").write_text("\n".join(text))
+    _echo_tables(echo, per_task, methods, aggregate, excluded, improvement)
+    echo(f"wrote {out / 'report.md'}, {curves}" + (f", {gates}" if gates else ""))
+    return {"runs": runs, "per_task": per_task, "aggregate": aggregate, "curves": curves, "gates": gates}
+
+
+def _draw_figures(runs: list[Run], curves_ref: Reference, out: Path) -> tuple[Path, Path | None]:
+    """``learning_curves.png`` and, if any run logged gate rates, ``gate_rates.png`` in ``out``."""
     from viz import plots  # matplotlib: only viz imports it
 
     curves = plots.plot_learning_curves(learning_series(runs), out / "learning_curves.png",
                                         published_by_task(curves_ref, sorted({r.task for r in runs})))
     gates = plots.plot_gate_rates(gate_series(runs), out / "gate_rates.png")
-    excluded = ", ".join(exclude) if exclude else "none"
-    text = [
+    return curves, gates
+
+
+def _results_text(runs: list[Run], per_task, aggregate, methods: list[str], at: int | None, excluded: str,
+                  source: str, reference) -> list[str]:
+    """report.md's title, what was scored, the per-task table and the aggregate one."""
+    return [
         "# Results", "",
         ("Final evaluation return per seed" if at is None else
          f"Each seed's last evaluation return at or before env step {at:,}")
@@ -482,15 +501,24 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
           if reference else []),
         f"## Aggregate (stratified bootstrap over tasks; excluded: {excluded})", "", markdown_table(aggregate), "",
     ]
-    improvement = improvement_table(scores, list(dict.fromkeys(r.label for r in runs)))
-    if improvement:
-        text += ["## Probability of improvement", "",
-                 "P(X > Y): the probability that a seed of X scores above a seed of Y on a task (ties count"
-                 " half), averaged over the tasks both ran (every task: the measure does not depend on a"
-                 " task's return scale), with a stratified bootstrap 95% CI; the same scores as above, except"
-                 " where a pair's runs ended at different env steps: then both at the earlier (named).", "",
-                 *improvement, ""]
-    text += [
+
+
+def _improvement_text(improvement: list[str]) -> list[str]:
+    """report.md's probability-of-improvement section (none without two labels)."""
+    if not improvement:
+        return []
+    return ["## Probability of improvement", "",
+            "P(X > Y): the probability that a seed of X scores above a seed of Y on a task (ties count"
+            " half), averaged over the tasks both ran (every task: the measure does not depend on a"
+            " task's return scale), with a stratified bootstrap 95% CI; the same scores as above, except"
+            " where a pair's runs ended at different env steps: then both at the earlier (named).", "",
+            *improvement, ""]
+
+
+def _training_text(runs: list[Run], curves_ref: Reference, curves: Path, gates: Path | None) -> list[str]:
+    """report.md's sections over training: the IQM table per env step, the figures, the
+    diagnostics and the value-range check."""
+    text = [
         "## Over training", "",
         "IQM [95% CI] of the evaluation return at each env step the runs evaluated at (env steps per"
         " seed as columns); published returns interpolated at the same steps.", "",
@@ -501,7 +529,11 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
         text += ["## Gate pass rates", "", f"![gate rates]({gates.name})", ""]
     text += diagnostics.section(runs)
     text += value_range.section(runs)
-    (out / "report.md").write_text("\n".join(text))
+    return text
+
+
+def _echo_tables(echo, per_task, methods: list[str], aggregate, excluded: str, improvement: list[str]) -> None:
+    """The report's tables on the terminal."""
     echo(markdown_table(per_task, methods))
     if aggregate:
         echo(f"aggregate (excluded: {excluded}):")
@@ -509,5 +541,3 @@ def report(run_dirs: list[str | Path], out: str | Path = "report", exclude=("rea
     if improvement:
         echo("probability of improvement:")
         echo("\n".join(improvement))
-    echo(f"wrote {out / 'report.md'}, {curves}" + (f", {gates}" if gates else ""))
-    return {"runs": runs, "per_task": per_task, "aggregate": aggregate, "curves": curves, "gates": gates}
