@@ -32,7 +32,7 @@ import functools
 import types
 import typing
 from pathlib import Path
-from typing import Any, Iterable, Literal, Mapping, Sequence
+from typing import Any, Callable, Iterable, Literal, Mapping, Sequence
 
 import yaml
 
@@ -538,59 +538,86 @@ def parse_value(key: str, raw: Any, tp: Any) -> Any:
     """
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if raw is None or (isinstance(raw, str) and raw.strip().lower() in ("none", "null", "~")):
-            if type(None) in args:
-                return None
-        inner = [a for a in args if a is not type(None)]
-        for candidate in inner:
-            try:
-                return parse_value(key, raw, candidate)
-            except ConfigError:
-                continue
-        raise ConfigError(f"bad value for {key}: {raw!r} is not {_type_name(tp)}")
+        return _parse_union(key, raw, tp)
     if origin is Literal:  # a string here; check_field judges the choice, naming them all
         return parse_value(key, raw, str)
     if origin is tuple:
-        (elem,) = typing.get_args(tp)[:1]
-        if isinstance(raw, str):
-            text = raw.strip().strip("[]()")
-            items = [t.strip() for t in text.split(",") if t.strip()]
-        elif isinstance(raw, (list, tuple)):
-            items = list(raw)
-        else:
-            raise ConfigError(f"bad value for {key}: {raw!r} is not {_type_name(tp)}")
-        return tuple(parse_value(key, item, elem) for item in items)
-    if tp is bool:
-        if isinstance(raw, bool):
-            return raw
-        if isinstance(raw, str) and raw.strip().lower() in _TRUE | _FALSE:
-            return raw.strip().lower() in _TRUE
-        raise ConfigError(f"bad value for {key}: {raw!r} is not a bool (true or false)")
-    if tp is int:
-        if isinstance(raw, bool):
-            raise ConfigError(f"bad value for {key}: {raw!r} is not an int")
-        if isinstance(raw, int):
-            return raw
+        return _parse_tuple(key, raw, tp)
+    parse = _SCALAR_PARSERS.get(tp)
+    if parse is None:
+        raise TypeError(f"config field {key} has unsupported type {tp}")
+    return parse(key, raw)
+
+
+def _parse_union(key: str, raw: Any, tp: Any) -> Any:
+    """None where ``tp`` allows it and ``raw`` says none, else the first member type that parses."""
+    args = typing.get_args(tp)
+    if raw is None or (isinstance(raw, str) and raw.strip().lower() in ("none", "null", "~")):
+        if type(None) in args:
+            return None
+    inner = [a for a in args if a is not type(None)]
+    for candidate in inner:
         try:
-            number = float(str(raw).replace("_", "")) if not isinstance(raw, float) else raw
-        except ValueError:
-            raise ConfigError(f"bad value for {key}: {raw!r} is not an int") from None
-        if not float(number).is_integer():
-            raise ConfigError(f"bad value for {key}: {raw!r} is not an int")
-        return int(number)
-    if tp is float:
-        if isinstance(raw, bool):
-            raise ConfigError(f"bad value for {key}: {raw!r} is not a float")
-        try:
-            return float(str(raw).replace("_", "")) if not isinstance(raw, (int, float)) else float(raw)
-        except ValueError:
-            raise ConfigError(f"bad value for {key}: {raw!r} is not a float") from None
-    if tp is str:
-        if isinstance(raw, (dict, list, bool)) or raw is None:
-            raise ConfigError(f"bad value for {key}: {raw!r} is not a string")
-        return str(raw)
-    raise TypeError(f"config field {key} has unsupported type {tp}")
+            return parse_value(key, raw, candidate)
+        except ConfigError:
+            continue
+    raise ConfigError(f"bad value for {key}: {raw!r} is not {_type_name(tp)}")
+
+
+def _parse_tuple(key: str, raw: Any, tp: Any) -> tuple:
+    """A list (YAML) or a comma-separated string, brackets optional, of ``tp``'s element type."""
+    (elem,) = typing.get_args(tp)[:1]
+    if isinstance(raw, str):
+        text = raw.strip().strip("[]()")
+        items = [t.strip() for t in text.split(",") if t.strip()]
+    elif isinstance(raw, (list, tuple)):
+        items = list(raw)
+    else:
+        raise ConfigError(f"bad value for {key}: {raw!r} is not {_type_name(tp)}")
+    return tuple(parse_value(key, item, elem) for item in items)
+
+
+def _parse_bool(key: str, raw: Any) -> bool:
+    if isinstance(raw, bool):
+        return raw
+    if isinstance(raw, str) and raw.strip().lower() in _TRUE | _FALSE:
+        return raw.strip().lower() in _TRUE
+    raise ConfigError(f"bad value for {key}: {raw!r} is not a bool (true or false)")
+
+
+def _parse_int(key: str, raw: Any) -> int:
+    """An int, or a float or string (``1e6``, ``1_000``) that is a whole number; never a bool."""
+    if isinstance(raw, bool):
+        raise ConfigError(f"bad value for {key}: {raw!r} is not an int")
+    if isinstance(raw, int):
+        return raw
+    try:
+        number = float(str(raw).replace("_", "")) if not isinstance(raw, float) else raw
+    except ValueError:
+        raise ConfigError(f"bad value for {key}: {raw!r} is not an int") from None
+    if not float(number).is_integer():
+        raise ConfigError(f"bad value for {key}: {raw!r} is not an int")
+    return int(number)
+
+
+def _parse_float(key: str, raw: Any) -> float:
+    if isinstance(raw, bool):
+        raise ConfigError(f"bad value for {key}: {raw!r} is not a float")
+    try:
+        return float(str(raw).replace("_", "")) if not isinstance(raw, (int, float)) else float(raw)
+    except ValueError:
+        raise ConfigError(f"bad value for {key}: {raw!r} is not a float") from None
+
+
+def _parse_str(key: str, raw: Any) -> str:
+    if isinstance(raw, (dict, list, bool)) or raw is None:
+        raise ConfigError(f"bad value for {key}: {raw!r} is not a string")
+    return str(raw)
+
+
+_SCALAR_PARSERS: dict[Any, Callable[[str, Any], Any]] = {
+    bool: _parse_bool, int: _parse_int, float: _parse_float, str: _parse_str,
+}
 
 
 # --------------------------------------------------------------------------- keys
