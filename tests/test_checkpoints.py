@@ -97,19 +97,23 @@ def test_resumed_run_equals_the_uninterrupted_one_bit_for_bit(runs):
 
 
 def test_second_sigint_aborts_and_the_last_checkpoint_still_resumes(runs):
+    # The helper holds the stop's checkpoint open until the second SIGINT (its docstring: why).
+    from helpers.stop_then_abort import WAITING
+
     run_dir = runs["root"] / "aborted"
-    proc = _train(*ARGS, f"run_dir={run_dir}", wait=False)
+    helper = Path(__file__).parent / "helpers" / "stop_then_abort.py"
+    proc = _train(*ARGS, f"run_dir={run_dir}", wait=False, script=helper)
     _wait_for_records(run_dir, 20, proc)  # past the checkpoint at step 200 (4 chunks)
     proc.send_signal(signal.SIGINT)
     lines = []
-    for line in proc.stdout:  # the second Ctrl-C once the first is taken (signals coalesce)
+    for line in proc.stdout:
         lines.append(line)
-        if line.startswith("stop requested"):
+        if line.startswith(WAITING):
             proc.send_signal(signal.SIGINT)
             break
     out = "".join(lines) + proc.communicate(timeout=600)[0]
     assert proc.returncode == 130, out[-2000:]
-    assert "aborted" in out and f"resume={run_dir}" in out
+    assert "stop requested" in out and "aborted" in out and f"resume={run_dir}" in out
     code, out = _train(f"resume={run_dir}")
     assert code == 0, out[-3000:]
     assert _records(run_dir) == _records(runs["through"])
