@@ -23,6 +23,29 @@ groups:
   - Before the stability fixes of 2026-12-15
 
 campaigns:
+  - dir: h1hand-stand-source-settings-2026-12-25
+    group: HumanoidBench h1hand, 5M model
+    title: "`h1hand-stand`: GEM-MPC on the JAX PO-MPC stack's settings, beside BMPC, GEM-MPC on the earlier settings, PO-MPC with lazy reanalyze and TD-MPC2"
+    card: NVIDIA H200 (gem on earlier settings, bmpc and tdmpc2 H100)
+    date: 2026-12-25
+    settings: gem kl_coef=0.16 kl_reduction=sum discount=0.99 on source; the others on earlier
+    train: gem-mjx train algo=ALGO task=h1hand-stand seeds=3 steps=100000 eval_every=25000 save_replay=false checkpoint_every=0
+    runs:
+      - h1hand-stand-gem-source-settings-h200-2026-12-25-3-seeds-100k
+      - h1hand-stand-bmpc-h100-2026-12-23-3-seeds-100k
+      - h1hand-stand-gem-h100-2026-12-22-3-seeds-100k
+      - h1hand-stand-pompc_lr-h200-2026-12-23-3-seeds-100k
+      - h1hand-stand-tdmpc2-h100-2026-12-22-3-seeds-100k
+    reference: published_h1hand_returns.json
+    finding: >-
+      On the source settings GEM-MPC reaches 170.9 [154.7, 188.5] against BMPC's 182.0
+      [85.1, 304.4]: P(gem > bmpc) = 0.56 [0.00, 1.00], unresolved at 3 seeds (148.6 on the
+      earlier settings). It leads BMPC at 50.6k (84.8 against 52.5) and 75.4k (133.4 against
+      113.3), its seeds spread a fifth as far, and it is far ahead of PO-MPC with lazy reanalyze
+      and TD-MPC2 (P = 1.00). Q_s stays below the discount's ceiling of 100 (26.6 at the
+      replay's actions in the last quarter, Q_bc 32.8; 167 on the earlier settings). BMPC here
+      still ran the earlier settings.
+
   - dir: h1hand-walk-source-settings-2026-12-25
     group: HumanoidBench h1hand, 5M model
     title: "`h1hand-walk`: GEM-MPC on the JAX PO-MPC stack's settings, beside BMPC, GEM-MPC on the earlier settings and TD-MPC2"

@@ -122,9 +122,8 @@ def render_index(book: Campaigns, root: Path = REPO) -> str:
             report = f"[report](results/{c.dir}/report.md)" if c.stored else "report (run dirs not kept)"
             runs = f"{len(c.runs)} run dir{'s' * (len(c.runs) != 1)}" if c.runs else "no run dirs"
             lines += [f"### {c.title}", "",
-                      f"{c.card}, {c.date}; settings: {c.settings}; {report}, {runs}.", "",
-                      " ".join(c.finding.split()), "",
-                      f"`{c.train}`", ""]
+                      f"{c.card}, {c.date}; settings: {c.settings}; {report}, {runs}; command: `{c.train}`.", "",
+                      " ".join(c.finding.split()), ""]
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
