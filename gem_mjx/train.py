@@ -277,44 +277,72 @@ def chunk_summary(outs, health: SeedHealth, steps_per_chunk: int, branches: int)
 def make_train(cfg: Config, env) -> Trainer:
     """The jitted training functions of ``cfg`` on ``env`` (unbatched), seeds vmapped and
     sharded over :func:`seed_mesh`."""
-    num_envs, num_seeds = cfg.env.num_envs, cfg.train.seeds
     mesh = seed_mesh(cfg)
     model = agent_lib.model_for(cfg, env.observation_size, env.action_size, env.can_terminate)
     discount = discount_for(cfg, env.episode_length)
     schedule = make_schedule(cfg, env)
-    seed = SeedStep(cfg, env, envs.wrap_for_training(env, num_envs), model, discount, schedule)
+    seed = SeedStep(cfg, env, envs.wrap_for_training(env, cfg.env.num_envs), model, discount, schedule)
+    init, carry_shapes = _make_init(seed, mesh, cfg.train.seeds)
+    evaluate, compile_evaluate = _make_evaluate(seed, mesh)
+    return Trainer(
+        cfg=cfg, env=env, model=model, discount=discount, schedule=schedule, mesh=mesh,
+        health_causes=_make_health_causes(seed, carry_shapes), init=init, chunk=_make_chunk(seed, mesh),
+        evaluate=evaluate, compile_evaluate=compile_evaluate, carry_shapes=carry_shapes, stages=_stages(seed),
+    )
 
-    # Seed-axis specs: every SeedCarry leaf is split over "seeds", the shared counters are
-    # replicated; the chunk runs per device on its own seeds (shard_map), with no collectives.
-    seeds_spec = P("seeds")
-    carry_spec = TrainCarry(seeds=seeds_spec, step=P(), updates=P())
-    on_mesh = lambda f, in_specs, out_specs: jax.shard_map(  # noqa: E731
-        f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
-    init_seeds = jax.jit(on_mesh(jax.vmap(seed.init), (seeds_spec,), seeds_spec))
+
+# Seed-axis specs: every SeedCarry leaf is split over "seeds", the shared counters are
+# replicated; the chunk runs per device on its own seeds (shard_map), with no collectives.
+_SEEDS_SPEC = P("seeds")
+_CARRY_SPEC = TrainCarry(seeds=_SEEDS_SPEC, step=P(), updates=P())
+
+
+def _on_mesh(mesh: Mesh, f, in_specs, out_specs):
+    """``f`` run per device on its share of the seed axis of ``mesh``."""
+    return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
+
+
+def _make_init(seed: SeedStep, mesh: Mesh, num_seeds: int):
+    """``init(base_seed) -> TrainCarry`` on ``mesh``, and ``carry_shapes(replay_rows)``."""
+    init_seeds = jax.jit(_on_mesh(mesh, jax.vmap(seed.init), (_SEEDS_SPEC,), _SEEDS_SPEC))
 
     def init(base_seed: int) -> TrainCarry:
         # Seed i of a sweep is the run with seed base + i. The counters are committed and
         # replicated, like the chunk's output; two buffers (both are donated).
         keys = jnp.stack([jax.random.PRNGKey(base_seed + i) for i in range(num_seeds)])
         zero = lambda: jax.device_put(jnp.zeros((), jnp.int32), NamedSharding(mesh, P()))  # noqa: E731
-        return TrainCarry(seeds=init_seeds(jax.device_put(keys, NamedSharding(mesh, seeds_spec))), step=zero(),
+        return TrainCarry(seeds=init_seeds(jax.device_put(keys, NamedSharding(mesh, _SEEDS_SPEC))), step=zero(),
                           updates=zero())
 
-    def carry_shapes(replay_rows: int = schedule.replay_rows) -> TrainCarry:
+    def carry_shapes(replay_rows: int = seed.schedule.replay_rows) -> TrainCarry:
         seeds = jax.eval_shape(jax.vmap(lambda key: seed.init(key, replay_rows)),
                                jax.ShapeDtypeStruct((num_seeds, 2), jnp.uint32))
         scalar = jax.ShapeDtypeStruct((), jnp.int32)
         return TrainCarry(seeds=seeds, step=scalar, updates=scalar)
 
+    return init, carry_shapes
+
+
+def _make_chunk(seed: SeedStep, mesh: Mesh):
+    """The jitted ``chunk(carry) -> (carry, summary)`` (carry donated): ``scan_steps`` scan
+    steps of every seed, reduced on device to one summary per seed."""
+    schedule = seed.schedule
+
     def scan_step(carry: TrainCarry, _):
         seeds, out = jax.vmap(seed.step, in_axes=(0, None, None))(carry.seeds, carry.step, carry.updates)
         updates = carry.updates + schedule.updates_at(carry.step)  # the same for every seed
-        return TrainCarry(seeds=seeds, step=carry.step + num_envs, updates=updates), out
+        return TrainCarry(seeds=seeds, step=carry.step + seed.num_envs, updates=updates), out
 
     def chunk(carry: TrainCarry):
         carry, outs = jax.lax.scan(scan_step, carry, None, length=schedule.scan_steps)
         # Reduced over the chunk's scan steps on device: per-seed summaries only reach the host.
         return carry, chunk_summary(outs, carry.seeds.health, schedule.steps_per_chunk, seed.branches)
+
+    return jax.jit(_on_mesh(mesh, chunk, (_CARRY_SPEC,), (_CARRY_SPEC, _SEEDS_SPEC)), donate_argnums=0)
+
+
+def _make_health_causes(seed: SeedStep, carry_shapes) -> Callable[[], tuple[str, ...]]:
+    """What ``SeedHealth.cause`` indexes, computed once, when first asked for."""
 
     @functools.cache
     def health_causes() -> tuple[str, ...]:
@@ -325,24 +353,27 @@ def make_train(cfg: Config, env) -> Trainer:
                                  jax.random.PRNGKey(0))
         return health_causes_of(metrics)
 
-    evaluate = jax.jit(on_mesh(jax.vmap(seed.evaluate, in_axes=(0, None)), (seeds_spec, P()), seeds_spec))
+    return health_causes
+
+
+def _make_evaluate(seed: SeedStep, mesh: Mesh):
+    """``evaluate(carry, index)`` (jitted) and ``compile_evaluate(carry_like)`` (ahead of time)."""
+    evaluate = jax.jit(_on_mesh(mesh, jax.vmap(seed.evaluate, in_axes=(0, None)), (_SEEDS_SPEC, P()), _SEEDS_SPEC))
 
     def compile_evaluate(carry_like: TrainCarry):
         compiled = evaluate.lower(carry_like.seeds, jax.ShapeDtypeStruct((), jnp.int32)).compile()
         return lambda carry, index: compiled(carry.seeds, jnp.int32(index))
 
-    return Trainer(
-        cfg=cfg, env=env, model=model, discount=discount, schedule=schedule, mesh=mesh, health_causes=health_causes,
-        init=init, chunk=jax.jit(on_mesh(chunk, (carry_spec,), (carry_spec, seeds_spec)), donate_argnums=0),
-        evaluate=lambda carry, index: evaluate(carry.seeds, jnp.int32(index)), compile_evaluate=compile_evaluate,
-        carry_shapes=carry_shapes,
-        stages={
-            "act": lambda agent, obs, prev_means, key: seed.act(agent, obs, prev_means, jnp.zeros(obs.shape[0], bool),
-                                                                key),
-            "env_step": seed.train_env.step,
-            "update": seed.one_update,
-        },
-    )
+    return (lambda carry, index: evaluate(carry.seeds, jnp.int32(index))), compile_evaluate
+
+
+def _stages(seed: SeedStep) -> dict[str, Callable]:
+    """The scan step's stages as per-seed functions, for timing each alone (``Trainer.stages``)."""
+    return {
+        "act": lambda agent, obs, prev_means, key: seed.act(agent, obs, prev_means, jnp.zeros(obs.shape[0], bool), key),
+        "env_step": seed.train_env.step,
+        "update": seed.one_update,
+    }
 
 
 def health_causes_of(update_metrics) -> tuple[str, ...]:
