@@ -114,26 +114,52 @@ def world_model_loss(model: WorldModel, params, target_qs, batch: Batch, key, *,
         (total, (zs, metrics)) with zs float[H+1, B, L] the rollout latents (for the policies).
     """
     c = model.cfg
-    horizon = batch.action.shape[0]
     key_td, key_drop = jax.random.split(key)
     next_z = jax.lax.stop_gradient(model.encode(params, batch.obs[1:]))
     cut = jnp.zeros_like(batch.terminated) if bootstrap_terminations else batch.terminated
     td, penalty = jax.lax.stop_gradient(td_targets(model, params, target_qs, next_z, batch.reward, cut, key_td,
                                                    discount, kl_weight))  # [G, H, B], [H, B] or None
-    z = model.encode(params, batch.obs[0])
-    zs, consistency = [z], 0.0
-    for t in range(horizon):
-        z = model.next(params, z, batch.action[t])
-        consistency = consistency + rho**t * masked_mean(jnp.mean((z - next_z[t]) ** 2, axis=-1), batch.mask[t])
-        zs.append(z)
-    zs = jnp.stack(zs)
+    zs, consistency = _latent_rollout(model, params, batch, next_z, rho)
     reward_ce = gm.soft_ce(model.reward_logits(params, zs[:-1], batch.action), batch.reward, c.num_bins, c.vmin,
                            c.vmax)  # [H, B]
     reward_loss = rho_mean(reward_ce, batch.mask, rho)
-    consistency = consistency / horizon
+    consistency = consistency / batch.action.shape[0]
     metrics = {"loss/consistency": consistency, "loss/reward": reward_loss}
     if penalty is not None:
         metrics["value/soft_penalty"] = masked_mean(penalty, batch.mask)
+    value_total, value_metrics = _value_loss(model, params, zs, batch, td, key_drop, rho)
+    metrics.update(value_metrics)
+    total = consistency_coef * consistency + reward_coef * reward_loss + value_coef * value_total
+    if model.termination:
+        term_loss, term_metrics = _termination_terms(model, params, zs, batch)
+        total = total + termination_coef * term_loss
+        metrics.update(term_metrics)
+    metrics["loss/world_model"] = total
+    return total, (zs, metrics)
+
+
+def _latent_rollout(model: WorldModel, params, batch: Batch, next_z, rho: float):
+    """The latent rollout from the first observation through the batch's actions, and its
+    consistency with the encoded next observations ``next_z`` float[H, B, L].
+
+    Returns:
+        (zs, consistency): zs float[H+1, B, L]; the rho-weighted masked MSE summed over the H
+        steps (the caller divides by H).
+    """
+    z = model.encode(params, batch.obs[0])
+    zs, consistency = [z], 0.0
+    for t in range(batch.action.shape[0]):
+        z = model.next(params, z, batch.action[t])
+        consistency = consistency + rho**t * masked_mean(jnp.mean((z - next_z[t]) ** 2, axis=-1), batch.mask[t])
+        zs.append(z)
+    return jnp.stack(zs), consistency
+
+
+def _value_loss(model: WorldModel, params, zs, batch: Batch, td, key_drop, rho: float):
+    """The mean over Q ensembles of their value losses against ``td`` float[G, H, B], with
+    each ensemble's loss, TD target and Q at the replay's actions as metrics."""
+    c = model.cfg
+    metrics = {}
     q_logits = model.q(params, zs[:-1], batch.action, reduce="logits", dropout_key=key_drop)  # [G, Q, H, B, bins]
     value_ce = gm.soft_ce(q_logits, td[:, None], c.num_bins, c.vmin, c.vmax)  # [G, Q, H, B]
     value_total = 0.0
@@ -147,19 +173,20 @@ def world_model_loss(model: WorldModel, params, target_qs, batch: Batch, key, *,
         # actor exploiting Q at the state in hand; no gap but a high Q is bias the bootstrap carries.
         q_data = jnp.mean(gm.two_hot_inv(q_logits[g], c.num_bins, c.vmin, c.vmax), axis=0)
         metrics[f"value/q_data{suffix}"] = masked_mean(q_data, batch.mask)
-    total = consistency_coef * consistency + reward_coef * reward_loss + value_coef * value_total
-    if model.termination:
-        # Predicted from the rollout's own latents z_1..z_H (not detached), as TD-MPC2 does.
-        term_logits = model.termination_logit(params, zs[1:])
-        term_loss = termination_loss(term_logits, batch.terminated, batch.mask)
-        total = total + termination_coef * term_loss
-        metrics["loss/termination"] = term_loss
-        # Calibration: the head's mean predicted probability beside the data's termination
-        # rate on the same transitions (the planner and the TD targets trust the head).
-        metrics["termination/predicted"] = masked_mean(jax.nn.sigmoid(term_logits), batch.mask)
-        metrics["termination/rate"] = masked_mean(batch.terminated.astype(jnp.float32), batch.mask)
-    metrics["loss/world_model"] = total
-    return total, (zs, metrics)
+    return value_total, metrics
+
+
+def _termination_terms(model: WorldModel, params, zs, batch: Batch):
+    """The termination head's loss and its calibration metrics."""
+    # Predicted from the rollout's own latents z_1..z_H (not detached), as TD-MPC2 does.
+    term_logits = model.termination_logit(params, zs[1:])
+    term_loss = termination_loss(term_logits, batch.terminated, batch.mask)
+    # Calibration: the head's mean predicted probability beside the data's termination
+    # rate on the same transitions (the planner and the TD targets trust the head).
+    metrics = {"loss/termination": term_loss,
+               "termination/predicted": masked_mean(jax.nn.sigmoid(term_logits), batch.mask),
+               "termination/rate": masked_mean(batch.terminated.astype(jnp.float32), batch.mask)}
+    return term_loss, metrics
 
 
 def update_scale(scale, values, tau: float, valid=None):
