@@ -37,7 +37,7 @@ from helpers import optimized_env
 import envs
 from gem_mjx import config, schedule
 from gem_mjx.host import loop as run
-from gem_mjx.host import resources
+from gem_mjx.host import resources, trainers
 
 # The tests that train are outside the fast loop (-m "not slow").
 SLOW = pytest.mark.slow
@@ -60,6 +60,7 @@ GEM_SEEDS = 1
 def trained(tmp_path_factory):
     cfg = config.load(TRAIN_ARGS + [f"run_dir={tmp_path_factory.mktemp('runs') / 'balance'}"])
     lowered = []  # names of the functions lowered to XLA while this run trains (cache hits included)
+    trainers.clear()  # its chunk is lowered here, not reused from an earlier job of this process
 
     def listen(event, duration, **kwargs):
         if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":

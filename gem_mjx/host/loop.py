@@ -28,10 +28,12 @@ import numpy as np
 from gem_mjx import config as config_lib
 from gem_mjx.config import Config, ConfigError
 from gem_mjx.host import checkpoint as checkpoint_lib
+from gem_mjx.host.cadence import Cadence
 from gem_mjx.host import run_dir as run_dir_lib
-from gem_mjx.host.resources import check_disk, check_memory_fits, estimate_memory, peak_memory
+from gem_mjx.host import trainers
+from gem_mjx.host.resources import check_disk, check_memory_fits, peak_memory
 from gem_mjx.host.value_range import ValueWatch, is_kl_regularized, value_range
-from gem_mjx.train import Trainer, make_env, make_train
+from gem_mjx.train import Trainer
 from gem_mjx.types import TrainCarry
 
 
@@ -86,7 +88,7 @@ def train(cfg: Config, echo=print, progress: bool | None = None, on_chunk=None, 
         job.checkpoints.close()
         raise
     job.open_metrics()
-    bar = _Progress(job.chunks * job.steps_per_chunk, cfg.logging.progress if progress is None else progress)
+    bar = _Progress(job.cadence.total_steps, cfg.logging.progress if progress is None else progress)
     try:
         with _StopFlag() as stop, bar:
             job.run_chunks(stop, bar, on_chunk)
@@ -104,12 +106,10 @@ def _make_trainer(cfg: Config, echo) -> tuple[Trainer, dict[str, int]]:
     """The validated job's trainer and its memory estimate, refused if it would not fit. The one
     place a training job's config is validated (each field was checked when it was built)."""
     config_lib.validate(cfg)
-    env = make_env(cfg)
     if jax.devices()[0].platform == "cpu" and cfg.model.size != "tiny":
         echo(f"note: no GPU found; the {cfg.model.size} model on a CPU is slow. "
              "`gem-mjx train preset=cpu` trains a tiny model in minutes.")
-    trainer = make_train(cfg, env)
-    memory = estimate_memory(trainer)  # traces the carry's shapes: once, for both checks
+    trainer, memory = trainers.trainer_for(cfg)  # an earlier job's of this process where the programs are the same
     check_memory_fits(trainer, echo, memory)
     return trainer, memory
 
@@ -134,12 +134,6 @@ def _resume_candidates(trainer: Trainer, run_dir: Path, resume_step: int | None,
     return [s for s in reversed(on_disk) if s <= start_step]
 
 
-def next_evaluation(step: int, every: int) -> int | None:
-    """The step of the evaluation after one at ``step``: the next multiple of ``every`` (None
-    with ``every`` 0: no evaluation until the last chunk, which always evaluates)."""
-    return None if every == 0 else (step // every + 1) * every
-
-
 def short_episodes_note(steps: int, num_envs: int, episode_length: int, can_terminate: bool) -> str | None:
     """A note when no env of the job reaches the end of one episode: the steps are shared by
     the envs, so at many envs each env's replay holds only the start of its episodes (on
@@ -159,11 +153,10 @@ class _Job:
     def __init__(self, cfg: Config, trainer: Trainer, run_dir: Path, echo):
         self.cfg, self.trainer, self.run_dir, self.echo = cfg, trainer, run_dir, echo
         self.checkpoints = checkpoint_lib.Checkpoints(run_dir, trainer, cfg.checkpoint.keep, cfg.checkpoint.save_replay)
-        self.steps_per_chunk = trainer.schedule.steps_per_chunk
-        self.chunks = max(1, -(-cfg.train.steps // self.steps_per_chunk))
-        total = self.chunks * self.steps_per_chunk
+        self.cadence = Cadence.of(cfg, trainer.schedule)
+        total = self.cadence.total_steps
         if total != cfg.train.steps:
-            echo(f"note: steps rounded up to {total} (whole chunks of {self.steps_per_chunk})")
+            echo(f"note: steps rounded up to {total} (whole chunks of {self.cadence.steps_per_chunk})")
         echo(f"run dir: {run_dir}  |  {cfg.train.algo} on {cfg.env.task}, {cfg.train.seeds} seed(s) x"
              f" {cfg.env.num_envs} envs, {total} steps per seed, seed phase {trainer.schedule.seed_steps} steps")
         note = short_episodes_note(total, cfg.env.num_envs, trainer.env.episode_length, trainer.env.can_terminate)
@@ -172,7 +165,7 @@ class _Job:
         self.frozen: dict[int, dict] = {}  # seed index -> {"step", "cause"}
         self.value_watch = ValueWatch(value_range(trainer.env.reward_range, trainer.discount, is_kl_regularized(cfg)))
         self.step, self.evaluations, self.wall_before = 0, 0, 0.0
-        self.next_eval = next_evaluation(0, cfg.train.eval_every)
+        self.next_eval = self.cadence.next_evaluation(0)
         self.carry: TrainCarry | None = None
         self.resumed_from: int | None = None  # the checkpoint step this session restored
         self.skipped: list = []  # (step, why) of the damaged checkpoints set aside on the way
@@ -197,11 +190,8 @@ class _Job:
         cfg, run_dir = self.cfg, self.run_dir
         start_step, self.carry, host, self.skipped = self.checkpoints.restore_intact(
             candidates, fresh_replay=lambda: self.trainer.init(cfg.train.seed).seeds.replay, echo=self.echo)
-        self.step, self.evaluations, self.next_eval = host["step"], host["evaluations"], host["next_eval"]
-        if cfg.train.eval_every == 0:  # a resume may change eval_every (a safe key)
-            self.next_eval = None
-        elif self.next_eval is None:  # written with eval_every=0
-            self.next_eval = next_evaluation(self.step, cfg.train.eval_every)
+        self.step, self.evaluations = host["step"], host["evaluations"]
+        self.next_eval = self.cadence.resumed_next_evaluation(self.step, host["next_eval"])
         self.resumed_from = start_step
         self.wall_before = host["wall_s"]
         self.frozen = {int(k): v for k, v in host["frozen"].items()}
@@ -227,11 +217,11 @@ class _Job:
 
     def run_chunks(self, stop: _StopFlag, bar: _Progress, on_chunk=None) -> None:
         """From the chunk of the current step to the last, or until stopped."""
-        first_index, compiled = self.step // self.steps_per_chunk, None
+        first_index, compiled = self.cadence.chunk_at(self.step), None
         if self.frozen and len(self.frozen) == self.cfg.train.seeds:  # resumed from a job whose seeds all froze
             self.stop_all_frozen()
             return
-        for index in range(first_index, self.chunks):
+        for index in range(first_index, self.cadence.chunks):
             extra = None
             if compiled is None:  # the first chunk of this process: compile, then log its cost
                 self.compile_evaluate_in_background()
@@ -245,7 +235,7 @@ class _Job:
             if extra is not None:
                 extra.update(peak_memory(self.trainer))
             self.note_frozen(summary)
-            previous, self.step = self.step, (index + 1) * self.steps_per_chunk
+            previous, self.step = self.step, self.cadence.step_after(index)
             wall = self.evaluate_and_log(index, summary, extra)
             bar.update(self.step, wall, self.last_eval)
             self.report_rate_once(index, first_index, previous, chunk_s, wall)
@@ -307,7 +297,7 @@ class _Job:
         evaluation with ``logging.record``; the job's wall time at the log point."""
         cfg = self.cfg
         self.eval_returns = None
-        if (self.next_eval is not None and self.step >= self.next_eval) or index == self.chunks - 1:
+        if self.cadence.evaluates(index, self.step, self.next_eval):
             self.evaluations += 1
             if self.compiled_evaluate is None:  # the first evaluation of this process
                 wait_start = time.perf_counter()
@@ -316,7 +306,7 @@ class _Job:
                          "eval_compile_wait_s": round(time.perf_counter() - wait_start, 3)}
             self.eval_returns = np.asarray(jax.device_get(self.compiled_evaluate(self.carry, self.evaluations - 1)))
             self.last_eval = float(np.mean(self.eval_returns))
-            self.next_eval = next_evaluation(self.step, cfg.train.eval_every)
+            self.next_eval = self.cadence.next_evaluation(self.step)
         wall = self.wall()
         records = run_dir_lib.seed_records(cfg, self.step, wall, summary, self.eval_returns, self.frozen, extra)
         self.metrics.append(records)
@@ -343,18 +333,17 @@ class _Job:
         the first (warm-up), not the seed phase (no updates) nor the one that ends it
         (pretraining), not the last); evaluations are left out."""
         if (self.estimated or index <= first_index or previous < self.trainer.schedule.seed_steps
-                or index >= self.chunks - 1):
+                or index >= self.cadence.chunks - 1):
             return
         self.estimated = True
         self.echo(f"steady state (steps {previous}-{self.step}, after the seed phase): "
-                  f"{self.steps_per_chunk / chunk_s:,.0f} steps/s per seed; estimated total"
-                  f" {(wall + chunk_s * (self.chunks - index - 1)) / 3600:.2f} h (evaluations add to it)")
+                  f"{self.cadence.steps_per_chunk / chunk_s:,.0f} steps/s per seed; estimated total"
+                  f" {(wall + chunk_s * (self.cadence.chunks - index - 1)) / 3600:.2f} h (evaluations add to it)")
 
     def checkpoint_if_due(self, index: int, previous: int, stop: _StopFlag) -> bool:
         """Checkpoint on the last chunk, on a stop request and every ``checkpoint_every`` steps;
         False (the job stops, failed) if the write failed."""
-        every = self.cfg.checkpoint.checkpoint_every
-        if not (index == self.chunks - 1 or stop.requested or (every > 0 and self.step // every > previous // every)):
+        if not self.cadence.checkpoints(index, previous, self.step, stop.requested):
             return True
         try:
             host = {"step": self.step, "evaluations": self.evaluations, "next_eval": self.next_eval,
