@@ -6,6 +6,8 @@ missing file) fails its digest and the resume falls back to the previous one exa
 whose every seed froze stops with its own exit status; bad input and broken files get
 one-line errors and lose nothing."""
 
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -20,7 +22,7 @@ import numpy as np
 import pytest
 
 from gem_mjx import cli, config
-from gem_mjx.host import checkpoint, loop
+from gem_mjx.host import checkpoint, loop, trainers
 from gem_mjx.host import run_dir as run_dir_lib
 
 # Trains, compiles many programs or starts subprocesses: outside the fast loop (-m "not slow").
@@ -46,6 +48,16 @@ def _train(*args, wait=True, script=None, **kwargs):
     return proc
 
 
+def _train_here(*args) -> tuple[int, str]:
+    """``gem-mjx train ARGS`` in this process, where no signal is sent: its exit status and
+    output. A job whose programs an earlier one of this process built reuses them
+    (gem_mjx/host/trainers.py) instead of starting a process that traces them again."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+        code = cli.main(["train", *args])
+    return code, out.getvalue()
+
+
 def _wait_for_records(run_dir: Path, count: int, proc, timeout=600):
     start = time.time()
     while time.time() - start < timeout:
@@ -61,7 +73,8 @@ def _wait_for_records(run_dir: Path, count: int, proc, timeout=600):
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("ckpt")
     through = root / "through"
-    code, out = _train(*ARGS, f"run_dir={through}")
+    trainers.clear()  # its first chunk compiles (or loads from the cache): compile_s is logged below
+    code, out = _train_here(*ARGS, f"run_dir={through}")
     assert code == 0, out[-3000:]
     pristine = root / "pristine"  # `through` as it ran: a test below resumes `through` itself
     shutil.copytree(through, pristine)
@@ -73,7 +86,7 @@ def runs(tmp_path_factory):
     stop_out, _ = proc.communicate(timeout=600)
     stop_code = proc.returncode
     stop_records = _records(stopped)
-    code, resume_out = _train(f"resume={stopped}")
+    code, resume_out = _train_here(f"resume={stopped}")
     assert code == 0, resume_out[-3000:]
     return {"root": root, "through": through, "pristine": pristine, "stopped": stopped, "stop_code": stop_code, "stop_out": stop_out,
             "stop_records": stop_records, "resume_out": resume_out}
@@ -114,7 +127,7 @@ def test_second_sigint_aborts_and_the_last_checkpoint_still_resumes(runs):
     out = "".join(lines) + proc.communicate(timeout=600)[0]
     assert proc.returncode == 130, out[-2000:]
     assert "stop requested" in out and "aborted" in out and f"resume={run_dir}" in out
-    code, out = _train(f"resume={run_dir}")
+    code, out = _train_here(f"resume={run_dir}")
     assert code == 0, out[-3000:]
     assert _records(run_dir) == _records(runs["through"])
 
@@ -130,7 +143,7 @@ def test_crash_between_write_and_rename_leaves_the_previous_checkpoint(runs, tmp
         if f.is_file():
             f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2])
     assert checkpoint.steps_on_disk(run_dir)[-1] == last
-    code, out = _train(f"resume={run_dir}", "steps=1200")
+    code, out = _train_here(f"resume={run_dir}", "steps=1200")
     assert code == 0, out[-3000:]
     assert f"resuming from step {last}" in out
 
@@ -219,8 +232,7 @@ def test_resume_says_what_it_skipped_and_equals_the_uninterrupted_run_bit_for_bi
     run_dir = tmp_path / "run"
     shutil.copytree(runs["pristine"], run_dir)
     name = _damage(checkpoint.checkpoint_dir(run_dir) / "1000", "flip-replay")
-    # A subprocess, as the fixture's resume: it loads that resume's compiled program from the cache.
-    code, out = _train(f"resume={run_dir}")
+    code, out = _train_here(f"resume={run_dir}")
     assert code == 0, out[-3000:]
     resumed = [line for line in out.splitlines() if line.startswith("resuming from step 800")]
     assert resumed and f"skipped checkpoint 1000: it failed its digest check: {name}" in resumed[0], out[-2000:]
@@ -229,11 +241,20 @@ def test_resume_says_what_it_skipped_and_equals_the_uninterrupted_run_bit_for_bi
     assert checkpoint.verify(checkpoint.checkpoint_dir(run_dir) / "1000") is None  # the new one has its digest
 
 
-def test_every_seed_frozen_at_its_restore_step_stops_with_exit_3_as_a_damaged_checkpoint(runs, tmp_path):
+def test_every_seed_frozen_at_its_restore_step_stops_with_exit_3_as_a_damaged_checkpoint(runs, tmp_path, monkeypatch):
+    # Every restored seed's parameters NaN: damage that no digest can see, as a state saved already diverged.
+    real_restore = checkpoint.Checkpoints.restore
+
+    def restore_poisoned(self, step, fresh_replay=None, echo=print):
+        carry, host = real_restore(self, step, fresh_replay, echo)
+        agent = carry.seeds.agent
+        params = jax.tree.map(lambda x: x * np.nan if np.issubdtype(x.dtype, np.floating) else x, agent.params)
+        return carry.replace(seeds=carry.seeds.replace(agent=agent.replace(params=params))), host
+
+    monkeypatch.setattr(checkpoint.Checkpoints, "restore", restore_poisoned)
     run_dir = tmp_path / "run"
     shutil.copytree(runs["pristine"], run_dir)
-    helper = Path(__file__).parent / "helpers" / "poisoned_resume.py"  # NaN parameters in every restored seed
-    code, out = _train(f"resume={run_dir}", "steps=1200", script=helper)
+    code, out = _train_here(f"resume={run_dir}", "steps=1200")
     assert code == cli.EXIT_ALL_FROZEN == 3, out[-3000:]
     froze = [line for line in out.splitlines() if line.startswith("seed ")]
     assert len(froze) == 2 and all("froze at step 1000, the step its checkpoint" in line
@@ -249,9 +270,9 @@ def test_every_seed_frozen_at_its_restore_step_stops_with_exit_3_as_a_damaged_ch
 
 
 def test_resume_refuses_changed_config_unless_the_keys_are_safe(runs):
-    code, out = _train(f"resume={runs['through']}", "lr=1e-2", "batch_size=4")
+    code, out = _train_here(f"resume={runs['through']}", "lr=1e-2", "batch_size=4")
     assert code == 2 and "optim.lr" in out and "replay.batch_size" in out and "safe to change" in out, out[-2000:]
-    code, out = _train(f"resume={runs['through']}", "steps=1100", "progress=false")
+    code, out = _train_here(f"resume={runs['through']}", "steps=1100", "progress=false")
     assert code == 0, out[-3000:]
     assert max(r["step"] for r in _records(runs["through"])) == 1100
 

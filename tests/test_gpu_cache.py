@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -149,14 +150,17 @@ def test_learn_stop_waits_for_the_evaluation_then_stops_only_the_training_runs(t
 
     out = tmp_path / "out"
     name = f"learn-stop-test-{os.getpid()}"  # gpu.sh's run dirs are under /tmp/gem_runs
-    spec = (f"{name}=algo=tdmpc2 preset=tiny task=cartpole-balance num_envs=2 seed_steps=100 steps=100000"
-            " log_every=100 eval_every=400 eval_episodes=1 capacity=1000 checkpoint_every=0 save_replay=false")
+    # The programs of the checkpoint tests' job (tests/helpers/tiny_job.py: the fields that the
+    # compiled programs read are the same), from the suite's cache where that job has run.
+    spec = (f"{name}=algo=tdmpc2 preset=tiny task=cartpole-balance num_envs=2 seed_steps=100 steps=100000 seeds=2"
+            " log_every=50 eval_every=400 eval_episodes=1 episode_length=100 capacity=1000 checkpoint_every=0"
+            " save_replay=false")
     # A process whose command line names the run's training command (as a shell calling gpu.sh
     # may): the stop must leave it alone. Python, so that a stray SIGINT would end it at once.
     bystander = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)",
                                   f"python3 -m gem_mjx.cli train run_dir=/tmp/gem_runs/{name} "])
     try:
-        started = _gpu_sh("learn-start", spec, OUT=str(out), GEM_MJX_JAX_CACHE=str(tmp_path / "cache"))
+        started = _gpu_sh("learn-start", spec, OUT=str(out), GEM_MJX_JAX_CACHE=jax.config.jax_compilation_cache_dir)
         assert started.returncode == 0, started.stderr
         begun = time.monotonic()
         # STOP_RUNS: this run alone (another test's run may be training beside it).
