@@ -297,6 +297,22 @@ campaigns:
       times `kl/pi_s_reg` to within 20% (the -soft-penalty dirs); Q at the replay's actions
       in the -qdata dirs.
 
+  - dir: cartpole-balance-cpu-tiny-4k
+    group: Tiny model on a 2-core CPU
+    title: "`cartpole-balance`, tiny model: the CPU learning test's job stopped at 4000 steps, 4 seeds (could the check be shorter?)"
+    card: 2-core AMD EPYC
+    date: 2026-12-25
+    settings: source
+    train: gem-mjx train algo=gem preset=cpu task=cartpole-balance seeds=4 num_envs=4 steps=4000 seed_steps=1000 log_every=1000 eval_every=1000 eval_episodes=8 capacity=20000
+    runs:
+      - cartpole-balance-gem-cpu-tiny-4-seeds-4k
+    finding: >-
+      At 4000 steps the job scores 436.0 (seeds 470.0, 356.5, 510.3, 407.2; std 67.9), 374.8
+      at 3000: too close to a random policy's 327 (64 per episode, 22.6 as the standard error
+      of 8 episodes) for a one-seed bar several standard deviations from both, so the suite's
+      learning check keeps its 8000 steps (656, std 75, on 8 seeds with the earlier settings). 748 s for 4 seeds
+      vmapped.
+
   - dir: cartpole-balance-cpu-tiny-lambda
     group: Tiny model on a 2-core CPU
     title: "`cartpole-balance`, tiny model: lambda = 1, 3 and 10, 8 seeds (the CPU learning test's job)"
