@@ -28,9 +28,9 @@ import numpy as np
 from gem_mjx import config as config_lib
 from gem_mjx.config import Config, ConfigError
 from gem_mjx.host import checkpoint as checkpoint_lib
-from gem_mjx.host.cadence import Cadence
 from gem_mjx.host import run_dir as run_dir_lib
 from gem_mjx.host import trainers
+from gem_mjx.host.cadence import Cadence
 from gem_mjx.host.resources import check_disk, check_memory_fits, peak_memory
 from gem_mjx.host.value_range import ValueWatch, is_kl_regularized, value_range
 from gem_mjx.train import Trainer
