@@ -23,6 +23,26 @@ groups:
   - Before the stability fixes of 2026-12-15
 
 campaigns:
+  - dir: h1hand-stand-both-source-settings-2026-12-25
+    group: HumanoidBench h1hand, 5M model
+    title: "`h1hand-stand`: GEM-MPC and BMPC each on its source stack's settings, at 75.4k"
+    card: NVIDIA H200 (bmpc on earlier settings H100)
+    date: 2026-12-25
+    settings: gem (kl_coef=0.16 kl_reduction=sum discount=0.99) and bmpc (discount=0.99 consistency_coef=10 no entropy, bootstrap through falls) on source; the third run bmpc on earlier
+    train: gem-mjx train algo=ALGO task=h1hand-stand seeds=3 steps=100000 eval_every=25000 save_replay=false checkpoint_every=0 (bmpc on source stopped at 77.4k by a time limit)
+    runs:
+      - h1hand-stand-gem-source-settings-h200-2026-12-25-3-seeds-100k
+      - h1hand-stand-bmpc-source-settings-h200-2026-12-25-3-seeds-77k
+      - h1hand-stand-bmpc-h100-2026-12-23-3-seeds-100k
+    reference: published_h1hand_returns.json
+    at: 75392
+    finding: >-
+      At 75.4k GEM-MPC scores 133.4 [99.9, 157.8] and BMPC on bmpc-jax's settings 102.2 [72.6,
+      138.6]: P(gem > bmpc) = 0.89 [0.56, 1.00]. GEM-MPC is ahead at every evaluation (38.3
+      against 33.9 at 25.8k, 84.8 against 61.8 at 50.6k). bmpc-jax's settings did not help
+      BMPC (113.3 at 75.4k on the earlier ones, P = 0.33). Over 55.6k-77.9k BMPC's Q at the
+      replay's actions is 9.8 against GEM-MPC's Q_bc of 26.2.
+
   - dir: h1hand-stand-source-settings-2026-12-25
     group: HumanoidBench h1hand, 5M model
     title: "`h1hand-stand`: GEM-MPC on the JAX PO-MPC stack's settings, beside BMPC, GEM-MPC on the earlier settings, PO-MPC with lazy reanalyze and TD-MPC2"
