@@ -39,7 +39,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--task", default="h1hand-stand", help="a gem-mjx task (gem-mjx tasks lists them)")
     p.add_argument("--out", default="/tmp/out", help="directory for the JSON and CSV curve")
     p.add_argument("--time-limit", type=float, default=540.0, help="seconds, compiles included")
-    p.add_argument("--steps-per-eval", type=int, default=2_000_000, help="env steps per epoch (rounded up)")
+    p.add_argument("--steps-per-eval", type=int, default=1_000_000, help="env steps per epoch (rounded up)")
     p.add_argument("--max-evals", type=int, default=100, help="at most this many epochs")
     p.add_argument("--episode-length", type=int, default=1000)
     p.add_argument("--num-envs", type=int, default=2048)

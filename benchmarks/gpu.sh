@@ -16,7 +16,8 @@
 #   bash benchmarks/gpu.sh wait [SECONDS]       wait for it; copy its logs under $OUT
 #
 # Installation: on a machine without access to a package index, .whl/ holds the wheels the
-# machine lacks (mujoco==3.17.0, mujoco-mjx==3.17.0, brax==0.14.2, trimesh, jaxopt, fetched
+# machine lacks (mujoco==3.17.0, mujoco-mjx==3.17.0, brax==0.14.2, trimesh, jaxopt, and
+# ml_collections, which brax's PPO and SAC import, for benchmarks/brax_ppo.py; fetched
 # elsewhere with `pip download --no-deps --only-binary=:all:` for its Python and platform), and
 # every subcommand installs them into /tmp/site first if they are not there yet; gem-mjx itself
 # is not installed, PYTHONPATH=/tmp/site:$PWD makes gem_mjx, envs and viz importable. Without
