@@ -169,14 +169,17 @@ class SeedStep:
         """``n_updates`` gradient updates, their metrics summed; ``first_update`` and
         ``pretraining`` are shared by all seeds, so that the reanalyze branch stays a real
         branch under the seed vmap."""
-        metric_shape = jax.eval_shape(lambda s, k: self.one_update(s, replay, first_update, k, pretraining)[2],
-                                      agent_state, key)
+        # Jitted, so that the loop body reuses the trace that gave the metrics' shapes: the
+        # update is traced once (a nested jit is inlined when XLA compiles the chunk).
+        update = jax.jit(self.one_update)
+        first_update = jnp.asarray(first_update, jnp.int32)
+        metric_shape = jax.eval_shape(update, agent_state, replay, first_update, key, pretraining)[2]
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shape)
 
         def body(i, carry):
             state, replay, total, key = carry
             key, key_step = jax.random.split(key)
-            state, replay, metrics = self.one_update(state, replay, first_update + i, key_step, pretraining)
+            state, replay, metrics = update(state, replay, first_update + i, key_step, pretraining)
             return state, replay, jax.tree.map(jnp.add, total, metrics), key
 
         agent_state, replay, total, _ = jax.lax.fori_loop(0, n_updates, body, (agent_state, replay, zeros, key))

@@ -215,6 +215,21 @@ def test_chunk_is_compiled_once_across_calls(trained):
 
 
 @SLOW
+def test_the_chunk_traces_the_update_once(monkeypatch):
+    # The metrics' shapes come from the same jitted update that the loop runs: a second trace
+    # of the update cost a fifth of the chunk's tracing (benchmarks/chunk_trace.py).
+    from gem_mjx import train
+
+    runs = []
+    one_update = train.SeedStep.one_update
+    monkeypatch.setattr(train.SeedStep, "one_update", lambda self, *a, **k: runs.append(1) or one_update(self, *a, **k))
+    cfg = config.validate(config.load(["algo=pompc_lr", "preset=tiny", "task=pendulum-swingup", "progress=false"]))
+    trainer = train.make_train(cfg, train.make_env(cfg))
+    jax.jit(trainer.chunk.__wrapped__).trace(trainer.init(0))
+    assert len(runs) == 1
+
+
+@SLOW
 def test_two_seeds_learn_different_parameters(trained):
     params = trained.carry.seeds.agent.params
     leaves = jax.tree.leaves(params)
