@@ -225,7 +225,7 @@ def test_the_chunk_traces_the_update_once(monkeypatch):
     monkeypatch.setattr(train.SeedStep, "one_update", lambda self, *a, **k: runs.append(1) or one_update(self, *a, **k))
     cfg = config.validate(config.load(["algo=pompc_lr", "preset=tiny", "task=pendulum-swingup", "progress=false"]))
     trainer = train.make_train(cfg, train.make_env(cfg))
-    jax.jit(trainer.chunk.__wrapped__).trace(trainer.init(0))
+    jax.jit(trainer.chunk.__wrapped__).trace(trainer.carry_shapes())  # traced only: nothing compiles
     assert len(runs) == 1
 
 
