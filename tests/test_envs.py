@@ -168,7 +168,9 @@ def test_actions_outside_the_box_are_clipped():
 # Trajectories recorded from the code before the tasks became brax environments (issue 60),
 # for the same keys and random actions as ``_rollout``: 9 steps of 2 envs, two auto-resets.
 # XLA:CPU's numbers depend on the compile flags (conftest.py's) and the CPU's kernels, so
-# record again, on the machine that runs the suite, only from code known to be right:
+# record again, on the machine that runs the suite, only from code known to be right (last:
+# 2026-12-25 for the suite's new XLA flag, from code that matched the first recording bit for
+# bit under the old flags; 5 of the 7 tasks moved in the last bit, e.g. 7e-9 in cartpole):
 #     GEM_MJX_RECORD_TRAJECTORIES=1 python -m pytest -n 0 tests/test_envs.py -k bit_identical -m ""
 TRAJECTORIES = Path(__file__).parent / "data" / "env_trajectories.npz"
 _INFO_KEYS = ("terminated", "truncated", "steps", "final_obs", "final_return", "final_steps")

@@ -2,10 +2,14 @@
 
 import os
 
-# XLA's lowest CPU optimization level and LLVM without its expensive passes. The suite's cost
-# is compiling (tiny models, short runs), not running the compiled code, so conftest.py sets
-# these for the test processes and, through the environment, for every subprocess they start.
-FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+# XLA's lowest CPU optimization level, LLVM without its expensive passes, and XLA:CPU's
+# elemental IR emitters instead of its MLIR fusion emitters (XLA's compile of a tiny GEM-MPC
+# chunk 29.0 -> 23.3 s, of a humanoid-walk rollout 22.9 -> 18.7 s, two runs each alternating,
+# 2-core CPU, 2026-12-25; results differ in the last bits only). The suite's cost is compiling
+# (tiny models, short runs), not running the compiled code, so conftest.py sets these for the
+# test processes and, through the environment, for every subprocess they start.
+FAST_COMPILE = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+                "--xla_cpu_use_fusion_emitters=false")
 
 
 def with_fast_compile(flags: str) -> str:
