@@ -2,9 +2,10 @@
 
 Six tasks compile and run, one per kind of contact their scenes add (the robot alone, a free
 sphere under a board, a free chair, mesh ramps, capsule poles) and the second robot; the
-other 22 are traced only (``jax.eval_shape``: shapes and metric names), since a compile costs
-20-50 s per task on a 2-core CPU and the 22 share their physics with one of the six. The work
-runs in subprocesses (tests/helpers/humanoidbench_run.py), two at a time.
+other 22 have one reset and one step of one env traced only (``jax.eval_shape``: shapes and
+metric names), since a compile costs 20-50 s per task on a 2-core CPU and the 22 share their
+physics with one of the six. The work runs in subprocesses (tests/helpers/humanoidbench_run.py),
+two at a time.
 """
 
 import json
@@ -60,11 +61,13 @@ def test_task_resets_and_steps_under_jit_and_vmap(results, name):
     robot, task = name.split("-", 1)
     obs = OBS[robot] + EXTRA_OBS.get(task, 0)
     assert r["action_size"] == {"h1hand": 61, "h1": 19}[robot]
-    assert r["reset_obs_shape"] == [2, obs] and r["obs_shape"] == [2, 2, obs] and r["reward_shape"] == [2, 2]
-    assert r["metrics"] and all(k.startswith("reward/") for k in r["metrics"])
     assert r["compiled"] == (name in COMPILED)
-    if r["compiled"]:
+    assert r["metrics"] and all(k.startswith("reward/") for k in r["metrics"])
+    if r["compiled"]:  # NUM_ENVS = 2 envs for 2 steps
+        assert r["reset_obs_shape"] == [2, obs] and r["obs_shape"] == [2, 2, obs] and r["reward_shape"] == [2, 2]
         assert r["finite"], name
+    else:  # one env, one step
+        assert r["reset_obs_shape"] == [obs] and r["obs_shape"] == [obs] and r["reward_shape"] == []
 
 
 def test_random_actions_make_the_robot_fall_without_blowing_up(results):

@@ -32,9 +32,17 @@ NUM_ENVS, STEPS = 2, 2
 
 def smoke(name: str, compile: bool = True) -> dict:
     """Reset and a few random steps of NUM_ENVS copies, in one jitted function; with
-    ``compile=False`` the function is only traced (``jax.eval_shape``): shapes and metric
-    names without XLA's compile, which costs 20-50 s per task on a 2-core CPU."""
+    ``compile=False`` one reset and one step of a single env are only traced
+    (``jax.eval_shape``): shapes and metric names without XLA's compile, which costs 20-50 s
+    per task on a 2-core CPU, and without vmap and scan, which made the trace of an h1hand
+    task about twice as long (the compiled tasks run under both)."""
     env = envs.make(name)
+    if not compile:
+        state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+        after = jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((env.action_size,), jnp.float32))
+        return {"task": name, "compiled": False, "action_size": env.action_size,
+                "reset_obs_shape": list(state.obs.shape), "obs_shape": list(after.obs.shape),
+                "reward_shape": list(after.reward.shape), "metrics": sorted(after.metrics)}
     batched = VmapWrapper(env, NUM_ENVS)
 
     def run(key):
@@ -50,10 +58,6 @@ def smoke(name: str, compile: bool = True) -> dict:
         state, (obs, reward, metrics) = jax.lax.scan(body, state, jax.random.split(key_act, STEPS))
         return first, obs, reward, metrics, state.data.qpos, state.data.qvel
 
-    if not compile:
-        first, obs, reward, metrics, _, _ = jax.eval_shape(run, jax.random.PRNGKey(0))
-        return {"task": name, "compiled": False, "action_size": env.action_size, "reset_obs_shape": list(first.shape),
-                "obs_shape": list(obs.shape), "reward_shape": list(reward.shape), "metrics": sorted(metrics)}
     first, obs, reward, metrics, qpos, qvel = jax.device_get(jax.jit(run)(jax.random.PRNGKey(0)))
     finite = all(np.isfinite(x).all() for x in (first, obs, reward, qpos, qvel, *metrics.values()))
     return {"task": name, "compiled": True, "action_size": env.action_size, "reset_obs_shape": list(first.shape),
