@@ -141,7 +141,8 @@ def test_seeds_not_a_multiple_of_the_devices_is_refused_with_choices():
 
 
 def test_a_sweep_that_cannot_fit_is_refused_before_anything_is_written(tmp_path):
-    cfg = config.load(["preset=tiny", "capacity=1e9", "seeds=8", f"run_dir={tmp_path / 'huge'}"])
+    # h1-stand: its reset traces in a third of the time of preset=tiny's humanoid-walk.
+    cfg = config.load(["preset=tiny", "task=h1-stand", "capacity=1e9", "seeds=8", f"run_dir={tmp_path / 'huge'}"])
     with pytest.raises(config.ConfigError, match=r"8 seed\(s\) need about .* GiB per device but .* free on cpu;"
                                                  r" choose .*, or lower replay.capacity \(replay is .* per seed\)"):
         loop.train(cfg, echo=lambda *_: None)
@@ -149,7 +150,8 @@ def test_a_sweep_that_cannot_fit_is_refused_before_anything_is_written(tmp_path)
 
 
 def test_memory_estimate_counts_the_whole_carry():
-    cfg = config.load(["preset=tiny", "seeds=2"])
+    # cartpole-balance: its init compiles in a fraction of humanoid-walk's (preset=tiny's task).
+    cfg = config.load(["preset=tiny", "task=cartpole-balance", "seeds=2"])
     trainer = train.make_train(cfg, train.make_env(cfg))
     parts = resources.estimate_memory(trainer)
     carry = trainer.init(0)

@@ -264,7 +264,9 @@ def test_sigint_stops_after_the_current_chunk_and_keeps_metrics(trained, tmp_pat
 
 
 def test_replay_that_cannot_fit_is_refused_with_its_size(tmp_path):
-    cfg = config.load(["preset=tiny", "capacity=1e9", f"run_dir={tmp_path / 'huge'}"])
+    # h1-stand: a replay of about 370 GiB per seed, refused on any machine; its reset traces in
+    # a third of the time of preset=tiny's humanoid-walk (6 s against 18 s, 2-core CPU).
+    cfg = config.load(["preset=tiny", "task=h1-stand", "capacity=1e9", f"run_dir={tmp_path / 'huge'}"])
     with pytest.raises(config.ConfigError, match=r"need about .* GiB per device .* lower replay.capacity"):
         run.train(cfg, echo=lambda *_: None)
     assert not (tmp_path / "huge").exists()
