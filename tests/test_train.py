@@ -139,6 +139,9 @@ def test_tiny_gem_learns_cartpole_balance(trained_gem):
     # without it 623 (std 55). One seed (half the CPU time of two, most of this suite's longest
     # job): the bar of 430 is 3.0 seed-to-seed stds below 656 (under a normal spread, a false alarm
     # about once in 800 runs) and 4.5 of a random policy's standard errors (8 episodes) above 327.
+    # On the settings GEM-MPC now defaults to (the JAX stack's: discount 0.99, summed KL), 8 seeds
+    # score 615 with std 147, one of them at 324 (docs/results/runs/cartpole-balance-gem-cpu-tiny-
+    # source-settings-8-seeds): the bar is then only 1.3 stds below the mean. To be redesigned.
     _assert_learned(_final_returns(trained_gem, 8000, GEM_SEEDS), bar=430.0, spread=75)
 
 

@@ -333,6 +333,21 @@ campaigns:
       learning check keeps its 8000 steps (656, std 75, on 8 seeds with the earlier settings). 748 s for 4 seeds
       vmapped.
 
+  - dir: cartpole-balance-cpu-tiny-source-settings
+    group: Tiny model on a 2-core CPU
+    title: "`cartpole-balance`, tiny model: the CPU learning test's job on the source settings, 8 seeds"
+    card: 2-core AMD EPYC
+    date: 2026-12-25
+    settings: source
+    train: gem-mjx train algo=gem preset=cpu task=cartpole-balance seeds=8 num_envs=4 steps=8000 seed_steps=1000 log_every=1000 eval_every=8000 eval_episodes=8 capacity=20000
+    runs:
+      - cartpole-balance-gem-cpu-tiny-source-settings-8-seeds
+    finding: >-
+      615.2 at 8000 steps (seeds 473.5, 587.1, 710.6, 696.4, 668.3, 706.8, 324.3, 754.4; std
+      147.2) against 656 (std 75) on the earlier settings: one seed stays at a random policy's
+      327, and the suite's one-seed bar of 430 sits only 1.3 standard deviations below the
+      mean, so the check needs a new design on these settings. 1,484 s for 8 seeds vmapped.
+
   - dir: cartpole-balance-cpu-tiny-lambda
     group: Tiny model on a 2-core CPU
     title: "`cartpole-balance`, tiny model: lambda = 1, 3 and 10, 8 seeds (the CPU learning test's job)"
