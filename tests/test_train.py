@@ -48,10 +48,12 @@ TRAIN_ARGS = [
     "progress=false",
 ]
 SEEDS = 3
+# kl_coef=1.0 and the episode-length discount: the settings the bar below was calibrated on
+# (8 seeds, std 75); on today's defaults (lambda 0.16, discount 0.99) the job's spread doubles.
 GEM_ARGS = [
     "algo=gem", "preset=cpu", "task=cartpole-balance", "seeds=1", "num_envs=4", "steps=8000",
     "seed_steps=1000", "log_every=1000", "eval_every=8000", "eval_episodes=8", "capacity=20000",
-    "progress=false",
+    "kl_coef=1.0", "discount=none", "progress=false",
 ]
 GEM_SEEDS = 1
 
@@ -141,7 +143,8 @@ def test_tiny_gem_learns_cartpole_balance(trained_gem):
     # about once in 800 runs) and 4.5 of a random policy's standard errors (8 episodes) above 327.
     # On the settings GEM-MPC now defaults to (the JAX stack's: discount 0.99, summed KL), 8 seeds
     # score 615 with std 147, one of them at 324 (docs/results/runs/cartpole-balance-gem-cpu-tiny-
-    # source-settings-8-seeds): the bar is then only 1.3 stds below the mean. To be redesigned.
+    # source-settings-8-seeds): the bar would be only 1.3 stds below, so the job keeps the
+    # calibrated settings (GEM_ARGS).
     _assert_learned(_final_returns(trained_gem, 8000, GEM_SEEDS), bar=430.0, spread=75)
 
 
