@@ -1,4 +1,4 @@
-"""HumanoidBench tasks under jit + vmap: all 28 reset and step; 1000-step rollouts.
+"""HumanoidBench tasks: all 28 reset and step (six compiled under jit + vmap + scan, 22 traced); 1000-step rollouts.
 
 Six tasks compile and run, one per kind of contact their scenes add (the robot alone, a free
 sphere under a board, a free chair, mesh ramps, capsule poles) and the second robot; the
